@@ -1,0 +1,223 @@
+"""``microrobot``: the offline tool (synthesize, verify, simulate).
+
+Expected user errors (bad files, infeasible designs) print one line on stderr and exit 2; a
+design that fails verification exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .config import AXES, config_path, load_robot, load_scenario
+from .errors import MicrorobotError
+
+EXIT_FAIL = 1
+EXIT_USAGE = 2
+
+
+def _default(name: str) -> str:
+    return str(config_path(name))
+
+
+def _um(x: float) -> str:
+    return f"{x * 1e6:.2f} um"
+
+
+def _add_model_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default=None, help="robot file (default: config/robot.yaml)")
+    p.add_argument(
+        "--scenario", default=None, help="scenario file (default: config/scenario_paper.yaml)"
+    )
+
+
+def _load_model(args):
+    robot = load_robot(args.robot or _default("robot.yaml"))
+    scenario = load_scenario(args.scenario or _default("scenario_paper.yaml"))
+    return robot, scenario
+
+
+def cmd_synthesize(args) -> int:
+    from .certificates import format_table, summarize, verify_gains
+    from .design import load_design, synthesize
+    from .gains import write_gains
+
+    robot, scenario = _load_model(args)
+    design_file = args.design or _default("design_paper.yaml" if args.paper else "design.yaml")
+    settings = load_design(design_file, scenario)
+    gains, report = synthesize(robot, scenario, settings, minimize_lambda=args.minimize_lambda)
+    checks = verify_gains(gains)
+    groups = summarize(checks)
+    print(
+        f"robot {robot.source}: a = {robot.a:.5g} 1/s, b = {robot.b:.5g} (m/s^2)/(T/m), "
+        f"u_max = {robot.u_max:.5g} T/m (F_max = {robot.max_force:g} N)"
+    )
+    print(f"design {design_file}: formulation {settings.formulation}")
+    for i, name in enumerate(AXES):
+        ax = gains.axes[i]
+        lam = (
+            f"lambda_min = {ax.lambda_:.6g}"
+            if args.minimize_lambda
+            else f"lambda = {ax.lambda_:.6g}"
+        )
+        print(
+            f"  {name}: K = [{ax.K[0]:.6g}, {ax.K[1]:.6g}, {ax.K[2]:.6g}]  "
+            f"L = [{ax.L[0]:.6g}, {ax.L[1]:.6g}]  {lam}  mu = {ax.mu:g}  "
+            f"u_bar_max = {report.u_bar_max[i]:.4g} m/s^2"
+        )
+    print(f"solver time (Clarabel, {2 * len(AXES)} problems): {report.solve_time * 1e3:.1f} ms")
+    if not all(groups.values()):
+        print(format_table(checks))
+        failing = ", ".join(k for k, v in groups.items() if not v)
+        print(
+            f"error: the design fails verification ({failing}); {args.out} not written",
+            file=sys.stderr,
+        )
+        return EXIT_FAIL
+    header = (
+        f"microrobot_control {__version__} gains: formulation {settings.formulation}\n"
+        f"robot {robot.source}, scenario {scenario.source}, design {design_file}"
+        + (", lambda minimised" if args.minimize_lambda else "")
+        + "\nverified: observer, controller and sampled-loop certificates hold "
+        "(microrobot verify FILE)"
+    )
+    out = Path(args.out)
+    if out.parent and not out.parent.exists():
+        out.parent.mkdir(parents=True)
+    write_gains(out, gains, header=header)
+    print(f"verified; wrote {out}")
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from .certificates import format_table, summarize, verify_gains
+    from .gains import read_gains
+
+    gains = read_gains(args.file)
+    checks = verify_gains(gains)
+    print(format_table(checks))
+    groups = summarize(checks)
+    names = {
+        "observer": "observer certificate (Theorem 1)",
+        "controller": "controller certificate (Theorem 2, LMIs 51-52)",
+        "loop": "sampled closed loop",
+    }
+    for group, ok in groups.items():
+        failing = sorted({c.axis for c in checks if c.group == group and not c.ok})
+        print(f"{names[group]}: {'holds' if ok else 'FAILS on ' + ', '.join(failing)}")
+    if all(groups.values()):
+        print(f"{args.file}: every certificate holds")
+        return 0
+    print(f"{args.file}: verification failed", file=sys.stderr)
+    return EXIT_FAIL
+
+
+def cmd_simulate(args) -> int:
+    from .gains import read_gains
+    from .simulation import simulate
+
+    robot, scenario = _load_model(args)
+    if args.gains is None:
+        from .design import load_design, synthesize
+
+        settings = load_design(_default("design.yaml"), scenario)
+        gains, _ = synthesize(robot, scenario, settings)
+        gains_name = "default design (synthesised now)"
+    else:
+        gains = read_gains(args.gains)
+        gains_name = args.gains
+    if args.duration is not None and args.duration <= scenario.settle_time:
+        raise MicrorobotError(
+            f"--duration {args.duration:g} must exceed the scenario's settle_time "
+            f"{scenario.settle_time:g} s"
+        )
+    result = simulate(robot, scenario, gains, duration=args.duration, seed=args.seed)
+    m = result.metrics
+    print(f"simulated {m.duration_s:.1f} s at {scenario.sample_rate:g} Hz, gains {gains_name}")
+    print(f"  after {m.settle_time_s:g} s:")
+    print(
+        f"    RMS 3D tracking error   {_um(m.rms_error_m)}  "
+        f"(x {_um(m.rms_error_axis_m[0])}, y {_um(m.rms_error_axis_m[1])}, "
+        f"z {_um(m.rms_error_axis_m[2])})"
+    )
+    print(f"    max 3D tracking error   {_um(m.max_error_m)}")
+    print(
+        f"    RMS estimation error    {_um(m.rms_estimation_error_m)} (position), "
+        f"{m.rms_velocity_estimation_error_mps * 1e3:.3f} mm/s (velocity)"
+    )
+    print(
+        f"  whole run: peak |u| {m.peak_gradient_Tpm:.5f} T/m of {gains.u_max:.5f} "
+        f"(force {m.peak_force_N:.3g} N), saturated {m.saturated_fraction * 100:.3f} % of steps"
+    )
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        result.log.save(out / "log.npz")
+        (out / "metrics.json").write_text(json.dumps(m.as_dict(), indent=2) + "\n")
+        print(f"  wrote {out / 'log.npz'} and {out / 'metrics.json'}")
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(m.as_dict(), indent=2) + "\n")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="microrobot",
+        description="Observer-based LMI control of a magnetic microrobot: offline tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("synthesize", help="solve the LMIs per axis and write a verified gains file")
+    _add_model_args(p)
+    p.add_argument(
+        "--design", default=None, help="design settings file (default: config/design.yaml)"
+    )
+    p.add_argument(
+        "--paper",
+        action="store_true",
+        help="the paper's unweighted formulation and Table 3 settings (config/design_paper.yaml)",
+    )
+    p.add_argument(
+        "--minimize-lambda",
+        action="store_true",
+        help="find the smallest attenuation the force limit allows",
+    )
+    p.add_argument("--out", required=True, help="gains file to write (ROS 2 parameter YAML)")
+    p.set_defaults(func=cmd_synthesize)
+
+    p = sub.add_parser("verify", help="recheck every certificate of a gains file with numpy")
+    p.add_argument("file", help="gains file")
+    p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser("simulate", help="run the 3D closed loop in-process")
+    _add_model_args(p)
+    p.add_argument(
+        "--gains", default=None, help="gains file (default: synthesise the default design)"
+    )
+    p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=None, help="overrides the scenario's seed")
+    p.add_argument("--out", default=None, help="folder for log.npz and metrics.json")
+    p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
+    p.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MicrorobotError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Thin rclpy nodes: one ``Node`` subclass per module, each with a ``main(args=None)``."""

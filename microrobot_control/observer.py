@@ -1,0 +1,99 @@
+"""Discrete-time Luenberger observer (paper Eq. 18-19), one per axis, run on three axes at once.
+
+The continuous observer ``x_hat' = A x_hat + B (b u + g) + L (y - C x_hat)`` is discretised
+exactly (zero-order hold) at the sample period: the estimate stays stable for any stable design,
+which an explicit Euler step does not (observer poles near -3000 1/s diverge with Euler at 1 kHz).
+It is driven by the gradient actually applied and by the known part of the disturbance (gravity)
+only: the rest of w is unknown in practice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import plant_model, zoh
+
+
+def observer_matrices(a: float, L: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+    """Exact discretisation of one axis's observer.
+
+    Returns ``Phi`` (2, 2), ``Gu`` (2, 1) and ``Gy`` (2, 1) with
+    ``x_hat[k] = Phi x_hat[k-1] + Gu acc[k-1] + Gy y[k]``, where ``acc`` is the known
+    acceleration held over the period (``b u + g``) [m/s^2] and ``y`` the measured position [m].
+    The measurement of the current sample is used (it is held over the period that ends with it),
+    so the estimate carries no extra sample of delay.
+    """
+    A, B, C = plant_model(a)
+    L = np.asarray(L, dtype=float).reshape(2, 1)
+    Phi, G = zoh(A - L @ C, np.hstack([B, L]), dt)
+    return Phi, G[:, :1], G[:, 1:]
+
+
+class LuenbergerObserver:
+    """Position and velocity estimate of the robot on the three axes.
+
+    Parameters
+    ----------
+    a, b : float
+        Model coefficients [1/s], [(m/s^2)/(T/m)].
+    L : array_like, shape (3, 2)
+        Continuous observer gain per axis [1/s, 1/s^2].
+    dt : float
+        Sample period [s].
+    gravity : array_like, shape (3,)
+        Known part of the disturbance [m/s^2].
+    position0, velocity0 : array_like, shape (3,)
+        Initial estimate [m], [m/s].
+    """
+
+    def __init__(
+        self,
+        a: float,
+        b: float,
+        L: np.ndarray,
+        dt: float,
+        *,
+        gravity: np.ndarray = (0.0, 0.0, 0.0),
+        position0: np.ndarray = (0.0, 0.0, 0.0),
+        velocity0: np.ndarray = (0.0, 0.0, 0.0),
+    ) -> None:
+        L = np.asarray(L, dtype=float)
+        if L.shape != (3, 2) or not np.all(np.isfinite(L)):
+            raise ValueError(f"L must be a finite (3, 2) array, got shape {L.shape}")
+        mats = [observer_matrices(a, L[i], dt) for i in range(3)]
+        phi = np.stack([m[0] for m in mats])
+        gu = np.stack([m[1][:, 0] for m in mats])
+        gy = np.stack([m[2][:, 0] for m in mats])
+        # Per-axis coefficients as (3,) arrays: the step is a handful of elementwise operations.
+        self._p_p, self._p_v, self._v_p, self._v_v = (
+            phi[:, 0, 0],
+            phi[:, 0, 1],
+            phi[:, 1, 0],
+            phi[:, 1, 1],
+        )
+        self._p_acc, self._v_acc = gu[:, 0], gu[:, 1]
+        self._p_y, self._v_y = gy[:, 0], gy[:, 1]
+        self.b = float(b)
+        self.dt = float(dt)
+        self.gravity = np.asarray(gravity, dtype=float).reshape(3)
+        self.position = np.asarray(position0, dtype=float).reshape(3).copy()
+        self.velocity = np.asarray(velocity0, dtype=float).reshape(3).copy()
+        self._acc = self.gravity.copy()
+
+    def reset(self, position: np.ndarray, velocity: np.ndarray = (0.0, 0.0, 0.0)) -> None:
+        """Restart the estimate at ``position`` [m] and ``velocity`` [m/s]."""
+        self.position = np.asarray(position, dtype=float).reshape(3).copy()
+        self.velocity = np.asarray(velocity, dtype=float).reshape(3).copy()
+        self._acc = self.gravity.copy()
+
+    def update(self, measured_position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one period with the new measurement; returns (position, velocity) estimates."""
+        y = measured_position
+        p, v, acc = self.position, self.velocity, self._acc
+        self.position = self._p_p * p + self._p_v * v + self._p_acc * acc + self._p_y * y
+        self.velocity = self._v_p * p + self._v_v * v + self._v_acc * acc + self._v_y * y
+        return self.position, self.velocity
+
+    def apply(self, applied_gradient: np.ndarray) -> None:
+        """Record the gradient [T/m] that acts from now until the next measurement."""
+        self._acc = self.b * applied_gradient + self.gravity
