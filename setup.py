@@ -52,6 +52,7 @@ setup(
         "rosbags",
         "pyyaml",
         "matplotlib",
+        "numba",
     ],
     extras_require={
         "test": ["pytest", "ruff", "colcon-common-extensions"],

@@ -162,6 +162,27 @@ def cmd_simulate(args) -> int:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(m.as_dict(), indent=2) + "\n")
+    if args.compare:
+        rows = [(gains_name, m)]
+        for other in args.compare:
+            rows.append(
+                (
+                    other,
+                    simulate(
+                        robot, scenario, read_gains(other), duration=args.duration, seed=args.seed
+                    ).metrics,
+                )
+            )
+        print("  same scenario, seed and reference:")
+        print(
+            f"    {'gains':<40} {'RMS error':>12} {'max error':>12} {'peak |u| T/m':>13} "
+            f"{'saturated':>10}"
+        )
+        for name, metrics in rows:
+            print(
+                f"    {name[-40:]:<40} {_um(metrics.rms_error_m):>12} {_um(metrics.max_error_m):>12} "
+                f"{metrics.peak_gradient_Tpm:>13.5f} {metrics.saturated_fraction * 100:>9.3f}%"
+            )
     return 0
 
 
@@ -204,6 +225,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="overrides the scenario's seed")
     p.add_argument("--out", default=None, help="folder for log.npz and metrics.json")
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="GAINS",
+        help="also run these gains on the same scenario and print them side by side",
+    )
     p.set_defaults(func=cmd_simulate)
     return parser
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kernels import controller_step
+
 
 class TrackingController:
     """Gradient command on three axes from the state estimate and the reference.
@@ -61,20 +63,20 @@ class TrackingController:
         self.a = float(a)
         self.b = float(b)
         self.K = K
-        self._k_e, self._k_v, self._k_i = K[:, 0].copy(), K[:, 1].copy(), K[:, 2].copy()
         self.u_max = float(u_max)
         self.dt = float(dt)
         g = np.asarray(gravity, dtype=float).reshape(3)
-        self._g_ff = g.copy() if feed_gravity else np.zeros(3)
+        self.g_ff = g.copy() if feed_gravity else np.zeros(3)
         self.integrate_measurement = bool(integrate_measurement)
         self.integral = np.zeros(3)
         self.saturated = np.zeros(3, dtype=bool)
         self.u_bar = np.zeros(3)
+        self._u = np.zeros(3)
 
     def reset(self) -> None:
         """Forget the integral (for example after a fault)."""
-        self.integral = np.zeros(3)
-        self.saturated = np.zeros(3, dtype=bool)
+        self.integral[:] = 0.0
+        self.saturated[:] = False
 
     def update(
         self,
@@ -86,14 +88,27 @@ class TrackingController:
         a_d: np.ndarray,
     ) -> np.ndarray:
         """Gradient command [T/m] for this period (within ``u_max``); advances the integral."""
-        e = position_estimate - p_d
-        u_bar = -(self._k_e * e + self._k_v * (velocity_estimate - v_d) + self._k_i * self.integral)
-        u = (u_bar + self.a * v_d + a_d - self._g_ff) / self.b
-        u_clipped = np.clip(u, -self.u_max, self.u_max)
-        self.saturated = u_clipped != u
-        step = (measured_position - p_d if self.integrate_measurement else e) * self.dt
-        # d u / d integral = -k_i / b: freeze the axes where integrating deepens the saturation.
-        winding = self.saturated & (np.sign(-self._k_i * step) == np.sign(u))
-        self.integral = self.integral + np.where(winding, 0.0, step)
-        self.u_bar = u_bar
-        return u_clipped
+
+        def vec(x):
+            return np.asarray(x, dtype=float).reshape(3)
+
+        controller_step(
+            self.K,
+            self.a,
+            self.b,
+            self.g_ff,
+            self.u_max,
+            self.dt,
+            self.integrate_measurement,
+            self.integral,
+            vec(position_estimate),
+            vec(velocity_estimate),
+            vec(measured_position),
+            vec(p_d),
+            vec(v_d),
+            vec(a_d),
+            self._u,
+            self.u_bar,
+            self.saturated,
+        )
+        return self._u.copy()

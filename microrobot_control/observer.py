@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kernels import observer_step
 from .model import plant_model, zoh
 
 
@@ -61,39 +62,38 @@ class LuenbergerObserver:
         if L.shape != (3, 2) or not np.all(np.isfinite(L)):
             raise ValueError(f"L must be a finite (3, 2) array, got shape {L.shape}")
         mats = [observer_matrices(a, L[i], dt) for i in range(3)]
-        phi = np.stack([m[0] for m in mats])
-        gu = np.stack([m[1][:, 0] for m in mats])
-        gy = np.stack([m[2][:, 0] for m in mats])
-        # Per-axis coefficients as (3,) arrays: the step is a handful of elementwise operations.
-        self._p_p, self._p_v, self._v_p, self._v_v = (
-            phi[:, 0, 0],
-            phi[:, 0, 1],
-            phi[:, 1, 0],
-            phi[:, 1, 1],
-        )
-        self._p_acc, self._v_acc = gu[:, 0], gu[:, 1]
-        self._p_y, self._v_y = gy[:, 0], gy[:, 1]
+        self.phi = np.stack([m[0] for m in mats])
+        self.gu = np.stack([m[1][:, 0] for m in mats])
+        self.gy = np.stack([m[2][:, 0] for m in mats])
         self.b = float(b)
         self.dt = float(dt)
         self.gravity = np.asarray(gravity, dtype=float).reshape(3)
-        self.position = np.asarray(position0, dtype=float).reshape(3).copy()
-        self.velocity = np.asarray(velocity0, dtype=float).reshape(3).copy()
-        self._acc = self.gravity.copy()
+        self.state = np.zeros((3, 2))
+        self.acc = self.gravity.copy()
+        self.reset(position0, velocity0)
+
+    @property
+    def position(self) -> np.ndarray:
+        """Estimated position [m] (a copy)."""
+        return self.state[:, 0].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Estimated velocity [m/s] (a copy)."""
+        return self.state[:, 1].copy()
 
     def reset(self, position: np.ndarray, velocity: np.ndarray = (0.0, 0.0, 0.0)) -> None:
         """Restart the estimate at ``position`` [m] and ``velocity`` [m/s]."""
-        self.position = np.asarray(position, dtype=float).reshape(3).copy()
-        self.velocity = np.asarray(velocity, dtype=float).reshape(3).copy()
-        self._acc = self.gravity.copy()
+        self.state[:, 0] = np.asarray(position, dtype=float).reshape(3)
+        self.state[:, 1] = np.asarray(velocity, dtype=float).reshape(3)
+        self.acc[:] = self.gravity
 
     def update(self, measured_position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance one period with the new measurement; returns (position, velocity) estimates."""
-        y = measured_position
-        p, v, acc = self.position, self.velocity, self._acc
-        self.position = self._p_p * p + self._p_v * v + self._p_acc * acc + self._p_y * y
-        self.velocity = self._v_p * p + self._v_v * v + self._v_acc * acc + self._v_y * y
+        y = np.asarray(measured_position, dtype=float).reshape(3)
+        observer_step(self.phi, self.gu, self.gy, self.state, self.acc, y)
         return self.position, self.velocity
 
     def apply(self, applied_gradient: np.ndarray) -> None:
         """Record the gradient [T/m] that acts from now until the next measurement."""
-        self._acc = self.b * applied_gradient + self.gravity
+        self.acc[:] = self.b * np.asarray(applied_gradient, dtype=float).reshape(3) + self.gravity

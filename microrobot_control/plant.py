@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import Scenario
+from .kernels import plant_step
 from .model import plant_model, zoh
 
 
@@ -87,16 +88,29 @@ class MicrorobotPlant:
     ) -> None:
         A, B, _ = plant_model(a)
         Ad, Bd = zoh(A, B, dt)
-        self._p_p, self._p_v, self._v_v = float(Ad[0, 0]), float(Ad[0, 1]), float(Ad[1, 1])
-        self._p_acc, self._v_acc = float(Bd[0, 0]), float(Bd[1, 0])
+        self.coef = np.array([Ad[0, 0], Ad[0, 1], Ad[1, 1], Bd[0, 0], Bd[1, 0]])
         self.b = float(b)
         self.dt = float(dt)
-        self.position = np.asarray(position0, dtype=float).reshape(3).copy()
-        self.velocity = np.asarray(velocity0, dtype=float).reshape(3).copy()
+        self.state = np.zeros((3, 2))
+        self.state[:, 0] = np.asarray(position0, dtype=float).reshape(3)
+        self.state[:, 1] = np.asarray(velocity0, dtype=float).reshape(3)
+
+    @property
+    def position(self) -> np.ndarray:
+        """True position [m] (a copy)."""
+        return self.state[:, 0].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """True velocity [m/s] (a copy)."""
+        return self.state[:, 1].copy()
 
     def step(self, gradient: np.ndarray, disturbance: np.ndarray) -> None:
         """Advance one period with the applied gradient [T/m] and disturbance [m/s^2] held."""
-        acc = self.b * gradient + disturbance
-        p, v = self.position, self.velocity
-        self.position = self._p_p * p + self._p_v * v + self._p_acc * acc
-        self.velocity = self._v_v * v + self._v_acc * acc
+        plant_step(
+            self.coef,
+            self.b,
+            self.state,
+            np.asarray(gradient, dtype=float).reshape(3),
+            np.asarray(disturbance, dtype=float).reshape(3),
+        )

@@ -14,6 +14,7 @@ import numpy as np
 from .config import Robot, Scenario
 from .controller import TrackingController
 from .gains import Gains
+from .kernels import closed_loop
 from .metrics import TrackingMetrics, tracking_metrics
 from .observer import LuenbergerObserver
 from .plant import MicrorobotPlant, ScenarioSignals
@@ -114,27 +115,43 @@ def simulate(
     )
     u_limit = min(gains.u_max, robot.u_max)
 
-    pos = np.empty((n, 3))
-    vel = np.empty((n, 3))
+    log_x = np.empty((n, 3, 2))
+    log_xh = np.empty((n, 3, 2))
     meas = np.empty((n, 3))
-    pos_hat = np.empty((n, 3))
-    vel_hat = np.empty((n, 3))
     grad = np.empty((n, 3))
-    sat = np.empty(n, dtype=bool)
-    for k in range(n):
-        pos[k] = plant.position
-        vel[k] = plant.velocity
-        y = plant.position + noise[k]
-        meas[k] = y
-        p_hat, v_hat = observer.update(y)
-        pos_hat[k] = p_hat
-        vel_hat[k] = v_hat
-        u = controller.update(p_hat, v_hat, y, p_d[k], v_d[k], a_d[k])
-        grad[k] = u
-        sat[k] = controller.saturated.any()
-        applied = np.clip(u, -u_limit, u_limit)
-        observer.apply(applied)
-        plant.step(applied, w[k])
+    sat = np.empty(n, dtype=np.bool_)
+    closed_loop(
+        plant.coef,
+        plant.b,
+        plant.state,
+        observer.phi,
+        observer.gu,
+        observer.gy,
+        observer.b,
+        observer.gravity,
+        observer.state,
+        controller.K,
+        controller.a,
+        controller.b,
+        controller.g_ff,
+        controller.u_max,
+        u_limit,
+        dt,
+        controller.integrate_measurement,
+        controller.integral,
+        p_d,
+        v_d,
+        a_d,
+        w,
+        noise,
+        log_x,
+        meas,
+        log_xh,
+        grad,
+        sat,
+    )
+    pos, vel = log_x[:, :, 0], log_x[:, :, 1]
+    pos_hat, vel_hat = log_xh[:, :, 0], log_xh[:, :, 1]
 
     log = SimulationLog(t, pos, vel, meas, pos_hat, vel_hat, p_d, v_d, grad, sat)
     metrics = tracking_metrics(

@@ -9,6 +9,7 @@ an error. The caller must still verify the SI result with :mod:`microrobot_contr
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -93,7 +94,10 @@ class ControllerDesign:
 def _solve(problem: cp.Problem, what: str) -> float:
     start = time.perf_counter()
     try:
-        problem.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings():
+            # cvxpy warns on inaccurate solutions; we refuse them below, with our own message.
+            warnings.simplefilter("ignore", UserWarning)
+            problem.solve(solver=cp.CLARABEL)
     except cp.error.SolverError as exc:
         raise SynthesisError(f"{what}: Clarabel failed ({exc})") from None
     elapsed = time.perf_counter() - start
@@ -327,10 +331,10 @@ def design_controller(
 
 def _feasible(problem: cp.Problem) -> bool:
     try:
-        problem.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError:
+        _solve(problem, "feasibility probe")
+    except SynthesisError:
         return False
-    return problem.status == cp.OPTIMAL
+    return True
 
 
 def _diagnose(a, lambda_, u_bar_max, kwargs, label, first_error) -> str:
