@@ -57,12 +57,15 @@ def main() -> int:
         "simulation_rms_error_m": result.metrics.rms_error_m,
     }
     print(f"machine: {numbers['machine']}")
+    solver_ms = numbers["synthesis_minimize_lambda_solver_s"] * 1e3
+    wall_ms = numbers["synthesis_minimize_lambda_wall_s"] * 1e3
     print(
-        f"synthesis, 3 axes, --minimize-lambda: solver {numbers['synthesis_minimize_lambda_solver_s'] * 1e3:.1f} ms, "
-        f"wall {numbers['synthesis_minimize_lambda_wall_s'] * 1e3:.0f} ms (median of {args.repeat})"
+        f"synthesis, 3 axes, --minimize-lambda: solver {solver_ms:.1f} ms, "
+        f"wall {wall_ms:.0f} ms (median of {args.repeat})"
     )
     print(
-        f"simulation, 60 s at {scenario.sample_rate:g} Hz: {numbers['simulation_60s_wall_s']:.3f} s wall, "
+        f"simulation, 60 s at {scenario.sample_rate:g} Hz: "
+        f"{numbers['simulation_60s_wall_s']:.3f} s wall, "
         f"{numbers['simulation_speed_vs_real_time']:.0f}x real time "
         f"({'compiled' if HAVE_JIT else 'plain Python'})"
     )

@@ -180,7 +180,8 @@ def cmd_simulate(args) -> int:
         )
         for name, metrics in rows:
             print(
-                f"    {name[-40:]:<40} {_um(metrics.rms_error_m):>12} {_um(metrics.max_error_m):>12} "
+                f"    {name[-40:]:<40} {_um(metrics.rms_error_m):>12} "
+                f"{_um(metrics.max_error_m):>12} "
                 f"{metrics.peak_gradient_Tpm:>13.5f} {metrics.saturated_fraction * 100:>9.3f}%"
             )
     return 0
