@@ -24,7 +24,8 @@ def _default(name: str) -> str:
 
 
 def _um(x: float) -> str:
-    return f"{x * 1e6:.2f} um"
+    """A length for people: micrometres, or millimetres from 1 mm on."""
+    return f"{x * 1e3:.2f} mm" if abs(x) >= 1e-3 else f"{x * 1e6:.2f} um"
 
 
 def _add_model_args(p: argparse.ArgumentParser) -> None:
