@@ -56,8 +56,18 @@ def _pos_semidef(axis, group, name, M, note="") -> Check:
     return Check(axis, group, name, raw, eq, eq <= NONSTRICT_TOL, note)
 
 
+def _symmetric(axis: str, group: str, name: str, M: np.ndarray) -> Check:
+    """A Lyapunov matrix must be symmetric (up to the rounding of the file)."""
+    asym = float(np.abs(M - M.T).max())
+    scale = float(np.abs(M).max()) or 1.0
+    return Check(axis, group, f"{name} symmetric", asym, asym / scale, asym <= 1e-9 * scale)
+
+
 def observer_checks(axis: str, ax: AxisGains, a: float, dt: float) -> list[Check]:
-    """Theorem 1 for one axis: ``Po > 0``, LMI 25 at ``mu``, pole locations, discrete decay."""
+    """Theorem 1 for one axis: ``Po > 0``, LMI 25 at ``mu``, pole locations, discrete decay.
+
+    ``ax`` is anything with ``L``, ``Po`` and ``mu`` (an AxisGains or an ObserverAxis).
+    """
     A, _, C = plant_model(a)
     L = ax.L.reshape(2, 1)
     Po = (ax.Po + ax.Po.T) / 2.0
@@ -67,6 +77,7 @@ def observer_checks(axis: str, ax: AxisGains, a: float, dt: float) -> list[Check
     rho = float(np.abs(np.linalg.eigvals(expm((A - L @ C) * dt))).max())
     slowest = float(poles.real.max())
     return [
+        _symmetric(axis, "observer", "Po", ax.Po),
         _neg_def(axis, "observer", "Po > 0", -Po),
         _neg_def(axis, "observer", "LMI 25 (decay mu)", lmi25, f"mu = {ax.mu:g} 1/s"),
         Check(
@@ -91,7 +102,11 @@ def observer_checks(axis: str, ax: AxisGains, a: float, dt: float) -> list[Check
 
 
 def controller_checks(axis: str, ax: AxisGains, a: float, lambda_scale: float = 1.0) -> list[Check]:
-    """Theorem 2 and LMIs 51-52 for one axis, plus the closed-loop poles and decay rate."""
+    """Theorem 2 and LMIs 51-52 for one axis, plus the closed-loop poles and decay rate.
+
+    ``ax`` is anything with ``K``, ``Xc``, ``Cz``, ``lambda_``, ``alpha``, ``X0`` and
+    ``u_bar_max`` (an AxisGains or a ControllerAxis).
+    """
     A, B, E = error_model(a)
     K = ax.K.reshape(1, 3)
     Xc = (ax.Xc + ax.Xc.T) / 2.0
@@ -108,6 +123,7 @@ def controller_checks(axis: str, ax: AxisGains, a: float, lambda_scale: float = 
         ]
     )
     checks = [
+        _symmetric(axis, "controller", "Xc", ax.Xc),
         _neg_def(axis, "controller", "Xc > 0", -Xc),
         _neg_def(axis, "controller", "LMI 38 (H-inf lambda)", lmi38, f"lambda = {lam:g}"),
     ]

@@ -1,8 +1,9 @@
 """Discrete-time Luenberger observer (paper Eq. 18-19), one per axis, run on three axes at once.
 
-The continuous observer ``x_hat' = A x_hat + B (b u + g) + L (y - C x_hat)`` is discretised
-exactly (zero-order hold) at the sample period: the estimate stays stable for any stable design,
-which an explicit Euler step does not (observer poles near -3000 1/s diverge with Euler at 1 kHz).
+The continuous observer ``x_hat' = A x_hat + B (b u + g) + L (y - C x_hat)`` (Theorem 1) is
+implemented on the exactly discretised plant with the same poles mapped by ``z = exp(s dt)``:
+stable for any stable design, which an explicit Euler step is not (observer poles near
+-3000 1/s diverge with Euler at 1 kHz), and without bias on a moving robot.
 It is driven by the gradient actually applied and by the known part of the disturbance (gravity)
 only: the rest of w is unknown in practice.
 """
@@ -16,18 +17,31 @@ from .model import plant_model, zoh
 
 
 def observer_matrices(a: float, L: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
-    """Exact discretisation of one axis's observer.
+    """Sampled observer of one axis with the continuous design's poles.
+
+    A predictor-corrector on the exactly discretised plant: predict
+    ``x- = Ad x_hat[k-1] + Bd acc[k-1]``, correct ``x_hat[k] = x- + Ld (y[k] - C x-)``, with
+    ``Ld`` placing the poles of the error map ``(I - Ld C) Ad`` at ``exp(s_i dt)``, ``s_i`` the
+    poles of the certified continuous observer ``A - L C``. Unlike a discretisation of the
+    continuous observer with ``y`` held, it has no error on a moving robot once converged.
 
     Returns ``Phi`` (2, 2), ``Gu`` (2, 1) and ``Gy`` (2, 1) with
     ``x_hat[k] = Phi x_hat[k-1] + Gu acc[k-1] + Gy y[k]``, where ``acc`` is the known
     acceleration held over the period (``b u + g``) [m/s^2] and ``y`` the measured position [m].
-    The measurement of the current sample is used (it is held over the period that ends with it),
-    so the estimate carries no extra sample of delay.
     """
     A, B, C = plant_model(a)
     L = np.asarray(L, dtype=float).reshape(2, 1)
-    Phi, G = zoh(A - L @ C, np.hstack([B, L]), dt)
-    return Phi, G[:, :1], G[:, 1:]
+    Ad, Bd = zoh(A, B, dt)
+    poles = np.exp(np.linalg.eigvals(A - L @ C) * dt)
+    # Ackermann's formula for the pair (Ad, C Ad): Ld = phi(Ad) O^-1 [0, 1]^T.
+    c1 = -float(np.real(poles.sum()))
+    c0 = float(np.real(poles.prod()))
+    phi = Ad @ Ad + c1 * Ad + c0 * np.eye(2)
+    Co = C @ Ad
+    observability = np.vstack([Co, Co @ Ad])
+    Ld = phi @ np.linalg.solve(observability, np.array([[0.0], [1.0]]))
+    correct = np.eye(2) - Ld @ C
+    return correct @ Ad, correct @ Bd, Ld
 
 
 class LuenbergerObserver:

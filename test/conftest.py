@@ -1,0 +1,110 @@
+"""Shared fixtures: the bundled robot, scenario and designs, synthesised once per session."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from microrobot_control.config import Robot, Scenario, load_robot, load_scenario, parse_yaml
+from microrobot_control.design import DesignSettings, SynthesisReport, load_design, synthesize
+from microrobot_control.gains import Gains, read_gains
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+
+
+@pytest.fixture(scope="session")
+def robot() -> Robot:
+    return load_robot(CONFIG / "robot.yaml")
+
+
+@pytest.fixture(scope="session")
+def scenario() -> Scenario:
+    return load_scenario(CONFIG / "scenario_paper.yaml")
+
+
+@pytest.fixture(scope="session")
+def settings(scenario: Scenario) -> DesignSettings:
+    return load_design(CONFIG / "design.yaml", scenario)
+
+
+@pytest.fixture(scope="session")
+def paper_settings(scenario: Scenario) -> DesignSettings:
+    return load_design(CONFIG / "design_paper.yaml", scenario)
+
+
+@pytest.fixture(scope="session")
+def default_design(
+    robot: Robot, scenario: Scenario, settings: DesignSettings
+) -> tuple[Gains, SynthesisReport]:
+    return synthesize(robot, scenario, settings)
+
+
+@pytest.fixture(scope="session")
+def default_gains(default_design: tuple[Gains, SynthesisReport]) -> Gains:
+    return default_design[0]
+
+
+@pytest.fixture(scope="session")
+def minimized_design(
+    robot: Robot, scenario: Scenario, settings: DesignSettings
+) -> tuple[Gains, SynthesisReport]:
+    return synthesize(robot, scenario, settings, minimize_lambda=True)
+
+
+@pytest.fixture(scope="session")
+def paper_design(
+    robot: Robot, scenario: Scenario, paper_settings: DesignSettings
+) -> tuple[Gains, SynthesisReport]:
+    return synthesize(robot, scenario, paper_settings)
+
+
+@pytest.fixture(scope="session")
+def printed_gains() -> Gains:
+    """The paper's printed gains (Sec. 4.2), as bundled in config/paper_gains.yaml."""
+    return read_gains(CONFIG / "paper_gains.yaml")
+
+
+def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
+    *parents, last = dotted.split(".")
+    for key in parents:
+        data = data[key]
+    data[last] = value
+
+
+def _drop(data: dict[str, Any], dotted: str) -> None:
+    *parents, last = dotted.split(".")
+    for key in parents:
+        data = data[key]
+    del data[last]
+
+
+@pytest.fixture
+def config_variant(tmp_path: Path) -> Callable[..., Path]:
+    """Write a copy of a YAML file with some dotted keys changed or removed; return its path.
+
+    ``source`` is a bundled config file name or a path; ``changes`` maps dotted keys to new
+    values; ``drop`` lists dotted keys to delete.
+    """
+
+    def make(
+        source: str | Path,
+        changes: dict[str, Any] | None = None,
+        drop: Iterable[str] = (),
+        name: str | None = None,
+    ) -> Path:
+        src = Path(source) if Path(source).is_absolute() else CONFIG / source
+        data = parse_yaml(src.read_text(encoding="utf-8"))
+        for key, value in (changes or {}).items():
+            _set(data, key, value)
+        for key in drop:
+            _drop(data, key)
+        out = tmp_path / (name or src.name)
+        out.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+        return out
+
+    return make
