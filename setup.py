@@ -8,7 +8,12 @@ package_name = "microrobot_control"
 here = Path(__file__).resolve().parent
 
 # One line per node: '<name> = microrobot_control.nodes.<name>:main'
-NODE_SCRIPTS: list[str] = []
+NODE_SCRIPTS: list[str] = [
+    "plant_simulator = microrobot_control.nodes.plant_simulator:main",
+    "observer = microrobot_control.nodes.observer:main",
+    "controller = microrobot_control.nodes.controller:main",
+    "coil_driver = microrobot_control.nodes.coil_driver:main",
+]
 
 CONSOLE_SCRIPTS: list[str] = [
     "microrobot = microrobot_control.cli:main",

@@ -123,65 +123,162 @@ def _matrix(r: _Reader, key: str, shape: tuple[int, ...]) -> np.ndarray:
     return r.vector(key, int(np.prod(shape))).reshape(shape)
 
 
-def gains_from_dict(data: dict[str, Any], *, source: str = "<memory>") -> Gains:
-    """Validate a parameter-file mapping into :class:`Gains` (errors name the key)."""
-    top = _Reader(data, source)
-    ctl = top.section("controller").section("ros__parameters")
-    obs = top.section("observer").section("ros__parameters")
-    a = ctl.number("a", positive=True)
-    b = ctl.number("b", positive=True)
-    if not np.isclose(obs.number("a", positive=True), a, rtol=1e-9):
-        raise ConfigError(
-            "differs from controller.ros__parameters.a",
-            path=source,
-            key="observer.ros__parameters.a",
+@dataclass(frozen=True)
+class ObserverAxis:
+    """The observer part of one axis."""
+
+    L: np.ndarray  # (2,)
+    mu: float
+    Po: np.ndarray  # (2, 2)
+
+
+@dataclass(frozen=True)
+class ControllerAxis:
+    """The controller part of one axis."""
+
+    K: np.ndarray  # (3,)
+    lambda_: float
+    Xc: np.ndarray  # (3, 3)
+    Cz: np.ndarray  # (3, 3)
+    X0: np.ndarray | None
+    u_bar_max: float | None
+    alpha: float
+
+
+@dataclass(frozen=True)
+class ObserverSection:
+    """``observer.ros__parameters`` of a gains file, validated."""
+
+    axes: tuple[ObserverAxis, ObserverAxis, ObserverAxis]
+    a: float
+    b: float
+    sample_period: float
+    source: str = "<memory>"
+
+    @property
+    def L(self) -> np.ndarray:
+        return np.stack([ax.L for ax in self.axes])
+
+
+@dataclass(frozen=True)
+class ControllerSection:
+    """``controller.ros__parameters`` of a gains file, validated."""
+
+    axes: tuple[ControllerAxis, ControllerAxis, ControllerAxis]
+    a: float
+    b: float
+    u_max: float
+    feed_gravity: bool
+    formulation: str
+    source: str = "<memory>"
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.stack([ax.K for ax in self.axes])
+
+
+def observer_section(
+    params: dict[str, Any], *, source: str = "<memory>", prefix: str = "observer.ros__parameters."
+) -> ObserverSection:
+    """Validate the observer's parameters (a flat mapping, as a node receives them)."""
+    r = _Reader(params, source, prefix)
+    axes = tuple(
+        ObserverAxis(
+            L=_matrix(r, f"L_{name}", (2,)),
+            mu=r.number(f"mu_{name}", positive=True),
+            Po=_matrix(r, f"Po_{name}", (2, 2)),
         )
-    if not np.isclose(obs.number("b", positive=True), b, rtol=1e-9):
-        raise ConfigError(
-            "differs from controller.ros__parameters.b",
-            path=source,
-            key="observer.ros__parameters.b",
-        )
+        for name in AXES
+    )
+    return ObserverSection(
+        axes=axes,
+        a=r.number("a", positive=True),
+        b=r.number("b", positive=True),
+        sample_period=r.number("sample_period", 1.0e-3, positive=True),
+        source=source,
+    )
+
+
+def controller_section(
+    params: dict[str, Any], *, source: str = "<memory>", prefix: str = "controller.ros__parameters."
+) -> ControllerSection:
+    """Validate the controller's parameters (a flat mapping, as a node receives them)."""
+    r = _Reader(params, source, prefix)
     axes = []
     for name in AXES:
-        X0 = _matrix(ctl, f"X0_{name}", (3,)) if ctl.has(f"X0_{name}") else None
+        X0 = _matrix(r, f"X0_{name}", (3,)) if r.has(f"X0_{name}") else None
         u_bar_max = (
-            ctl.number(f"u_bar_max_{name}", positive=True) if ctl.has(f"u_bar_max_{name}") else None
+            r.number(f"u_bar_max_{name}", positive=True) if r.has(f"u_bar_max_{name}") else None
         )
         axes.append(
-            AxisGains(
-                K=_matrix(ctl, f"K_{name}", (3,)),
-                lambda_=ctl.number(f"lambda_{name}", positive=True),
-                Xc=_matrix(ctl, f"Xc_{name}", (3, 3)),
-                Cz=_matrix(ctl, f"Cz_{name}", (3, 3)),
+            ControllerAxis(
+                K=_matrix(r, f"K_{name}", (3,)),
+                lambda_=r.number(f"lambda_{name}", positive=True),
+                Xc=_matrix(r, f"Xc_{name}", (3, 3)),
+                Cz=_matrix(r, f"Cz_{name}", (3, 3)),
                 X0=X0,
                 u_bar_max=u_bar_max,
-                alpha=ctl.number(f"alpha_{name}", 0.0, nonnegative=True),
-                L=_matrix(obs, f"L_{name}", (2,)),
-                mu=obs.number(f"mu_{name}", positive=True),
-                Po=_matrix(obs, f"Po_{name}", (2, 2)),
+                alpha=r.number(f"alpha_{name}", 0.0, nonnegative=True),
             )
         )
-    feed_gravity = ctl.raw("feed_gravity", True)
+    feed_gravity = r.raw("feed_gravity", True)
     if not isinstance(feed_gravity, bool):
-        raise ConfigError(
-            "expected true or false", path=source, key="controller.ros__parameters.feed_gravity"
-        )
-    formulation = ctl.raw("formulation", "weighted")
+        raise ConfigError("expected true or false", path=source, key=prefix + "feed_gravity")
+    formulation = r.raw("formulation", "weighted")
     if formulation not in ("weighted", "paper"):
         raise ConfigError(
             f"must be 'weighted' or 'paper', got {formulation!r}",
             path=source,
-            key="controller.ros__parameters.formulation",
+            key=prefix + "formulation",
         )
-    return Gains(
+    return ControllerSection(
         axes=tuple(axes),
-        a=a,
-        b=b,
-        u_max=ctl.number("u_max", positive=True),
-        sample_period=obs.number("sample_period", 1.0e-3, positive=True),
+        a=r.number("a", positive=True),
+        b=r.number("b", positive=True),
+        u_max=r.number("u_max", positive=True),
         feed_gravity=feed_gravity,
         formulation=formulation,
+        source=source,
+    )
+
+
+def gains_from_dict(data: dict[str, Any], *, source: str = "<memory>") -> Gains:
+    """Validate a parameter-file mapping into :class:`Gains` (errors name the key)."""
+    top = _Reader(data, source)
+    ctl = controller_section(
+        top.section("controller").section("ros__parameters").data, source=source
+    )
+    obs = observer_section(top.section("observer").section("ros__parameters").data, source=source)
+    for name in ("a", "b"):
+        if not np.isclose(getattr(obs, name), getattr(ctl, name), rtol=1e-9):
+            raise ConfigError(
+                f"differs from controller.ros__parameters.{name}",
+                path=source,
+                key=f"observer.ros__parameters.{name}",
+            )
+    axes = tuple(
+        AxisGains(
+            K=c.K,
+            lambda_=c.lambda_,
+            Xc=c.Xc,
+            Cz=c.Cz,
+            X0=c.X0,
+            u_bar_max=c.u_bar_max,
+            alpha=c.alpha,
+            L=o.L,
+            mu=o.mu,
+            Po=o.Po,
+        )
+        for c, o in zip(ctl.axes, obs.axes, strict=True)
+    )
+    return Gains(
+        axes=axes,
+        a=ctl.a,
+        b=ctl.b,
+        u_max=ctl.u_max,
+        sample_period=obs.sample_period,
+        feed_gravity=ctl.feed_gravity,
+        formulation=ctl.formulation,
         source=source,
     )
 

@@ -1,0 +1,38 @@
+# Parameters of the nodes of the graph (ROS 2 parameter file). scripts/run_graph passes this
+# file and the gains file to every node; use_sim_time and the mode are set on the command line.
+# Empty file names mean the bundled config/ files.
+plant_simulator:
+  ros__parameters:
+    robot_file: ""          # the simulated (true) robot
+    scenario_file: ""       # disturbances, noise, initial state, sample rate, seed
+    mode: lockstep          # lockstep | realtime
+    seed: -1                # -1: the scenario's seed
+    duration: 0.0           # [s] 0: until stopped (run_graph stops it when the bag ends)
+    min_subscribers: 3      # lock-step: observer, controller and recorder on measured_position
+    start_delay: 0.5        # [s] wall, after the subscribers matched, for the rest of discovery
+    retry_period: 0.25      # [s] wall, lock-step: republish an unanswered step
+    gradient_timeout: 0.005 # [s] real time: an older applied gradient counts as zero
+observer:
+  ros__parameters:
+    scenario_file: ""       # gravity (the known part of w) and the initial estimate (Table 2)
+    initialize_from_measurement: false
+    applied_gradient_timeout: 0.01   # [s] wall time
+controller:
+  ros__parameters:
+    scenario_file: ""       # gravity, fed forward when the gains say feed_gravity
+    integrate_measurement: true
+    input_timeout: 0.01     # [s] wall time
+    reference_timeout: 0.1  # [s] wall time
+coil_driver:
+  ros__parameters:
+    robot_file: ""          # u_max = F_max / (V M) of this robot when u_max is 0
+    u_max: 0.0              # [T/m]
+    saturation: clip        # clip (per axis, as in the paper) | scale (keeps the direction)
+    command_timeout: 0.01   # [s]
+    future_tolerance: 0.05  # [s]
+bag_player:
+  ros__parameters:
+    lookahead: 0.05         # [s] sim time published ahead of /clock
+    rate: 1.0               # wall mode speed factor
+    start_time: 0.0         # [s] the bag's first sample is re-stamped to this time
+    linger: 0.5             # [s] wall, after the last sample, before exiting

@@ -1,0 +1,344 @@
+"""What every node of the graph shares: topic names, QoS profiles, stamps, parameters, main().
+
+Nothing here holds control math; see the package's core modules for that.
+
+QoS choices (documented in the README):
+
+* control chain (``measured_position``, ``ground_truth``, ``state_estimate``,
+  ``gradient_command``, ``applied_gradient``): reliable, volatile, keep last 100. Lock-step
+  must not lose a sample; on loopback a reliable sample costs no more than a best-effort one
+  unless it is lost, and the depth absorbs a slow subscriber for 100 ms at 1 kHz.
+* ``reference``: reliable, keep last 2000, since the bag player publishes a look-ahead burst.
+* ``/clock``: reliable publisher, keep last 10 (rclpy's own time source subscribes best effort,
+  which is compatible).
+* ``diagnostics``: reliable, keep last 10.
+
+Every publisher and subscription logs an incompatible-QoS event as an error.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from ..errors import MicrorobotError
+
+# Topic names, relative so that a namespace or a remap places several robots side by side.
+REFERENCE = "reference"
+MEASURED_POSITION = "measured_position"
+GROUND_TRUTH = "ground_truth"
+STATE_ESTIMATE = "state_estimate"
+GRADIENT_COMMAND = "gradient_command"
+APPLIED_GRADIENT = "applied_gradient"
+CLOCK = "/clock"
+DIAGNOSTICS = "diagnostics"
+FALCON_POSE = "falcon/pose"
+FALCON_BUTTONS = "falcon/buttons"
+FALCON_FORCE_COMMAND = "falcon/force_command"
+
+#: Every topic of DESIGN.md's table with its message type, as rosbag2 spells it.
+TOPIC_TYPES: dict[str, str] = {
+    REFERENCE: "trajectory_msgs/msg/MultiDOFJointTrajectory",
+    FALCON_POSE: "geometry_msgs/msg/PoseStamped",
+    FALCON_BUTTONS: "sensor_msgs/msg/Joy",
+    FALCON_FORCE_COMMAND: "geometry_msgs/msg/WrenchStamped",
+    MEASURED_POSITION: "geometry_msgs/msg/PointStamped",
+    GROUND_TRUTH: "nav_msgs/msg/Odometry",
+    STATE_ESTIMATE: "nav_msgs/msg/Odometry",
+    GRADIENT_COMMAND: "geometry_msgs/msg/Vector3Stamped",
+    APPLIED_GRADIENT: "geometry_msgs/msg/Vector3Stamped",
+    CLOCK: "rosgraph_msgs/msg/Clock",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+}
+
+VESSEL_FRAME = "vessel"
+FALCON_FRAME = "falcon"
+
+CHAIN_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+REFERENCE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=2000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+EXIT_CONFIG = 2
+
+
+class NodeConfigError(MicrorobotError):
+    """A parameter, gains file or bag a node was given cannot be used."""
+
+
+# ---------------------------------------------------------------------------------------------
+# stamps
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` to integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """Integer nanoseconds to ``builtin_interfaces/Time``."""
+    ns = int(ns)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def finite(values: Sequence[float]) -> bool:
+    """All finite (no NaN, no infinity)."""
+    return all(math.isfinite(v) for v in values)
+
+
+# ---------------------------------------------------------------------------------------------
+# QoS events
+
+
+def publisher_events(node: Node, topic: str) -> PublisherEventCallbacks:
+    """Callbacks that log an incompatible-QoS event on a publisher."""
+
+    def incompatible(event: Any) -> None:
+        node.get_logger().error(
+            f"incompatible QoS on '{topic}': a subscription asks for "
+            f"{event.last_policy_kind} this publisher does not offer"
+        )
+
+    return PublisherEventCallbacks(incompatible_qos=incompatible)
+
+
+def subscription_events(node: Node, topic: str) -> SubscriptionEventCallbacks:
+    """Callbacks that log an incompatible-QoS event on a subscription."""
+
+    def incompatible(event: Any) -> None:
+        node.get_logger().error(
+            f"incompatible QoS on '{topic}': a publisher does not offer {event.last_policy_kind}"
+        )
+
+    return SubscriptionEventCallbacks(incompatible_qos=incompatible)
+
+
+def make_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile):
+    return node.create_publisher(
+        msg_type, topic, qos, event_callbacks=publisher_events(node, topic)
+    )
+
+
+def make_subscription(
+    node: Node, msg_type: Any, topic: str, callback: Callable, qos: QoSProfile, *, raw: bool = False
+):
+    return node.create_subscription(
+        msg_type, topic, callback, qos, event_callbacks=subscription_events(node, topic), raw=raw
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# parameters
+
+
+def declare_float(
+    node: Node,
+    name: str,
+    default: float,
+    description: str,
+    *,
+    low: float = -1e300,
+    high: float = 1e300,
+) -> float:
+    """Declare a double parameter with a range; return its value, checked against the range."""
+    descriptor = ParameterDescriptor(
+        description=description,
+        floating_point_range=[FloatingPointRange(from_value=low, to_value=high, step=0.0)],
+    )
+    value = node.declare_parameter(name, float(default), descriptor).value
+    if not isinstance(value, float) or not math.isfinite(value) or not low <= value <= high:
+        raise NodeConfigError(f"parameter {name} = {value!r} must be in [{low:g}, {high:g}]")
+    return value
+
+
+def declare_int(
+    node: Node, name: str, default: int, description: str, *, low: int = 0, high: int = 2**31 - 1
+) -> int:
+    descriptor = ParameterDescriptor(
+        description=description,
+        integer_range=[IntegerRange(from_value=low, to_value=high, step=1)],
+    )
+    value = node.declare_parameter(name, int(default), descriptor).value
+    if not isinstance(value, int) or not low <= value <= high:
+        raise NodeConfigError(f"parameter {name} = {value!r} must be in [{low}, {high}]")
+    return value
+
+
+def declare_str(
+    node: Node, name: str, default: str, description: str, choices: Sequence[str] | None = None
+) -> str:
+    extra = f" (one of: {', '.join(choices)})" if choices else ""
+    value = node.declare_parameter(
+        name, default, ParameterDescriptor(description=description + extra)
+    ).value
+    if not isinstance(value, str):
+        raise NodeConfigError(f"parameter {name} = {value!r} must be a string")
+    if choices is not None and value not in choices:
+        raise NodeConfigError(f"parameter {name} = {value!r} must be one of {', '.join(choices)}")
+    return value
+
+
+def declare_bool(node: Node, name: str, default: bool, description: str) -> bool:
+    value = node.declare_parameter(
+        name, bool(default), ParameterDescriptor(description=description)
+    ).value
+    if not isinstance(value, bool):
+        raise NodeConfigError(f"parameter {name} = {value!r} must be true or false")
+    return value
+
+
+def declare_vector(
+    node: Node, name: str, default: Sequence[float], description: str, length: int = 3
+) -> np.ndarray:
+    """Declare a double-array parameter of fixed length (finite entries)."""
+    value = node.declare_parameter(
+        name, [float(v) for v in default], ParameterDescriptor(description=description)
+    ).value
+    try:
+        array = np.asarray(list(value), dtype=float)
+    except (TypeError, ValueError):
+        raise NodeConfigError(f"parameter {name} = {value!r} must be {length} numbers") from None
+    if array.shape != (length,) or not np.all(np.isfinite(array)):
+        raise NodeConfigError(f"parameter {name} = {value!r} must be {length} finite numbers")
+    return array
+
+
+def declare_gains_section(node: Node, keys: Sequence[tuple[str, int]]) -> dict[str, Any]:
+    """Declare the gains-file parameters of this node's section (no defaults: they must come
+    from ``--params-file``) and return them as a mapping for
+    :func:`microrobot_control.gains.gains_from_dict`.
+
+    ``keys`` lists (name, length) with length 0 for a scalar double, -1 for a bool, -2 for a
+    string.
+    """
+    from rclpy.parameter import Parameter
+
+    out: dict[str, Any] = {}
+    missing = []
+    for name, length in keys:
+        kind = {0: Parameter.Type.DOUBLE, -1: Parameter.Type.BOOL, -2: Parameter.Type.STRING}.get(
+            length, Parameter.Type.DOUBLE_ARRAY
+        )
+        try:
+            param = node.declare_parameter(
+                name, kind, ParameterDescriptor(description=f"gains file: {name}")
+            )
+        except rclpy.exceptions.InvalidParameterTypeException as exc:
+            raise NodeConfigError(f"gains parameter {name}: wrong type ({exc})") from None
+        value = param.value
+        if value is None:
+            missing.append(name)
+            continue
+        out[name] = list(value) if length > 0 else value
+    if missing:
+        raise NodeConfigError(
+            "no gains: missing parameters "
+            + ", ".join(missing)
+            + " (pass the gains file with --ros-args --params-file FILE)"
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# diagnostics
+
+
+def diagnostics_message(
+    node: Node, level: int, message: str, values: dict[str, Any]
+) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` named after the node, with ``values`` as key-value pairs."""
+    status = DiagnosticStatus(
+        level=bytes([level]) if isinstance(level, int) else level,
+        name=node.get_fully_qualified_name(),
+        message=message,
+        hardware_id="microrobot_control",
+        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
+    )
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = node.get_clock().now().to_msg()
+    return array
+
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+
+
+# ---------------------------------------------------------------------------------------------
+# main
+
+
+def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = None) -> int:
+    """Init, build the node, spin until SIGINT/SIGTERM or the node is done, then clean up.
+
+    rclpy's own signal handlers are replaced by ours: they only ask the loop to stop, so the
+    context is still valid when the node's ``on_shutdown`` runs (the coil driver publishes its
+    zero gradient there). A bad parameter, gains file or bag prints one line and returns 2.
+    A node sets ``done = True`` to end by itself and ``exit_status`` to fail.
+    """
+    stop = threading.Event()
+
+    def request_stop(signum: int, frame: Any) -> None:
+        stop.set()
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    status = 0
+    try:
+        node = node_factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok() and not getattr(node, "done", False):
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except MicrorobotError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        status = EXIT_CONFIG
+    finally:
+        if node is not None:
+            finisher = getattr(node, "on_shutdown", None)
+            if finisher is not None and rclpy.ok():
+                finisher()
+            status = status or int(getattr(node, "exit_status", 0))
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return status

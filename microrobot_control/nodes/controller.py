@@ -1,0 +1,313 @@
+"""Node ``controller``: state feedback with integral action and feed-forward (Eq. 33, 55-57).
+
+Subscribes ``state_estimate``, ``measured_position`` (the integral is of the measured error) and
+``reference``; publishes ``gradient_command`` stamped with the measurement it answers, and
+``diagnostics``. Gains come from the ``controller`` section of a gains file and must pass the
+numpy verifier (Theorem 2, LMIs 51-52) before anything is published.
+
+The reference at a measurement's stamp is interpolated linearly between the two samples around
+it. On sim time (lock-step) the controller waits until it has the estimate, the measurement and
+a reference sample at or after the stamp; on wall time it uses the latest of each, and commands
+zero gradient (with a diagnostics error) when an input is stale or non-finite.
+"""
+
+from __future__ import annotations
+
+import bisect
+import sys
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from ..certificates import controller_checks
+from ..config import AXES, config_path, load_scenario
+from ..controller import TrackingController
+from ..errors import MicrorobotError
+from ..gains import controller_section
+from . import common
+
+
+class ReferenceBuffer:
+    """Reference samples by stamp, interpolated at any time inside their span."""
+
+    def __init__(self, keep_ns: int) -> None:
+        self.stamps: list[int] = []
+        self.values: list[np.ndarray] = []  # (3, 3): p, v, a
+        self.keep_ns = keep_ns
+
+    def add(self, stamp: int, value: np.ndarray) -> None:
+        if self.stamps and stamp <= self.stamps[-1]:
+            if stamp == self.stamps[-1]:
+                self.values[-1] = value
+            return  # out of order: ignore
+        self.stamps.append(stamp)
+        self.values.append(value)
+
+    def newest(self) -> int | None:
+        return self.stamps[-1] if self.stamps else None
+
+    def at(self, stamp: int) -> np.ndarray | None:
+        """p, v, a at ``stamp``; before the first sample, hold its position at rest."""
+        if not self.stamps:
+            return None
+        i = bisect.bisect_left(self.stamps, stamp)
+        if i == 0:
+            if self.stamps[0] == stamp:
+                return self.values[0]
+            held = np.zeros((3, 3))
+            held[0] = self.values[0][0]
+            return held
+        if i == len(self.stamps):
+            return self.values[-1]
+        t0, t1 = self.stamps[i - 1], self.stamps[i]
+        w = (stamp - t0) / (t1 - t0)
+        return (1.0 - w) * self.values[i - 1] + w * self.values[i]
+
+    def forget_before(self, stamp: int) -> None:
+        i = bisect.bisect_left(self.stamps, stamp - self.keep_ns)
+        if i > 1:
+            del self.stamps[: i - 1]
+            del self.values[: i - 1]
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        self.exit_status = 0
+        scenario_file = common.declare_str(
+            self,
+            "scenario_file",
+            "",
+            "scenario YAML for the known gravity ('' = the bundled config/scenario_paper.yaml)",
+        )
+        integrate_measurement = common.declare_bool(
+            self,
+            "integrate_measurement",
+            True,
+            "integrate the measured error y - p_d (true) or the estimated one (false)",
+        )
+        self.input_timeout = common.declare_float(
+            self,
+            "input_timeout",
+            0.01,
+            "wall-time mode: estimate or measurement older than this [s] is stale",
+            low=1e-4,
+            high=10.0,
+        )
+        self.reference_timeout = common.declare_float(
+            self,
+            "reference_timeout",
+            0.1,
+            "wall-time mode: newest reference older than this [s] is stale",
+            low=1e-3,
+            high=60.0,
+        )
+        keys = []
+        for a in AXES:
+            keys += [
+                (f"K_{a}", 3),
+                (f"lambda_{a}", 0),
+                (f"Xc_{a}", 9),
+                (f"Cz_{a}", 9),
+                (f"X0_{a}", 3),
+                (f"u_bar_max_{a}", 0),
+                (f"alpha_{a}", 0),
+            ]
+        keys += [("u_max", 0), ("a", 0), ("b", 0), ("feed_gravity", -1), ("formulation", -2)]
+        params = common.declare_gains_section(self, keys)
+        try:
+            gains = controller_section(params, source="parameters", prefix="")
+            scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
+        except MicrorobotError as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        failing = [
+            f"{c.name} on {c.axis}"
+            for name, ax in zip(AXES, gains.axes, strict=True)
+            for c in controller_checks(name, ax, gains.a)
+            if not c.ok
+        ]
+        if failing:
+            raise common.NodeConfigError(
+                "controller gains fail verification: " + ", ".join(failing)
+            )
+        self.dt = scenario.dt
+        self.controller = TrackingController(
+            gains.a,
+            gains.b,
+            gains.K,
+            gains.u_max,
+            scenario.dt,
+            gravity=scenario.gravity,
+            feed_gravity=gains.feed_gravity,
+            integrate_measurement=integrate_measurement,
+        )
+        self.lockstep = bool(self.get_parameter("use_sim_time").value)
+
+        self.pub = common.make_publisher(
+            self, Vector3Stamped, common.GRADIENT_COMMAND, common.CHAIN_QOS
+        )
+        self.diag_pub = common.make_publisher(
+            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        )
+        common.make_subscription(
+            self, Odometry, common.STATE_ESTIMATE, self.on_estimate, common.CHAIN_QOS
+        )
+        common.make_subscription(
+            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.CHAIN_QOS
+        )
+        common.make_subscription(
+            self, MultiDOFJointTrajectory, common.REFERENCE, self.on_reference, common.REFERENCE_QOS
+        )
+        self.reference = ReferenceBuffer(keep_ns=int(1e9))
+        self.estimates: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.measurements: dict[int, np.ndarray] = {}
+        self.last_stamp: int | None = None
+        self.last_msg: Vector3Stamped | None = None
+        self.count = {
+            "commands": 0,
+            "saturated": 0,
+            "zero_commands": 0,
+            "refused_inputs": 0,
+            "duplicates": 0,
+        }
+        self.fault = ""
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.get_logger().info(
+            f"controller ready ({'lock-step, sim time' if self.lockstep else 'wall time'}), "
+            f"u_max = {gains.u_max:.5g} T/m"
+        )
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_reference(self, msg: MultiDOFJointTrajectory) -> None:
+        if not msg.points or not msg.points[0].transforms:
+            self.count["refused_inputs"] += 1
+            return
+        point = msg.points[0]
+        tr = point.transforms[0].translation
+        value = np.zeros((3, 3))
+        value[0] = (tr.x, tr.y, tr.z)
+        if point.velocities:
+            lin = point.velocities[0].linear
+            value[1] = (lin.x, lin.y, lin.z)
+        if point.accelerations:
+            lin = point.accelerations[0].linear
+            value[2] = (lin.x, lin.y, lin.z)
+        if not np.all(np.isfinite(value)):
+            self.count["refused_inputs"] += 1
+            return
+        self.reference.add(common.stamp_to_ns(msg.header.stamp), value)
+        if self.lockstep:
+            self.process()
+
+    def on_measurement(self, msg: PointStamped) -> None:
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            return
+        self.measurements[stamp] = np.array([msg.point.x, msg.point.y, msg.point.z])
+        if self.lockstep:
+            self.process()
+
+    def on_estimate(self, msg: Odometry) -> None:
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            if stamp == self.last_stamp and self.last_msg is not None:
+                self.count["duplicates"] += 1
+                self.pub.publish(self.last_msg)  # a retried step: answer it again
+            return
+        pos = msg.pose.pose.position
+        vel = msg.twist.twist.linear
+        self.estimates[stamp] = (np.array([pos.x, pos.y, pos.z]), np.array([vel.x, vel.y, vel.z]))
+        if self.lockstep:
+            self.process()
+        else:
+            self.command_latest(stamp)
+
+    # -- computing ---------------------------------------------------------------------------
+    def process(self) -> None:
+        """Lock-step: answer every estimate whose measurement and reference are both known."""
+        while self.estimates:
+            stamp = min(self.estimates)
+            y = self.measurements.get(stamp)
+            newest = self.reference.newest()
+            if y is None or newest is None or newest < stamp:
+                return
+            p_hat, v_hat = self.estimates.pop(stamp)
+            self.measurements.pop(stamp)
+            self.command(stamp, p_hat, v_hat, y, self.reference.at(stamp))
+        for old in [s for s in self.measurements if self.last_stamp and s <= self.last_stamp]:
+            del self.measurements[old]
+
+    def command_latest(self, stamp: int) -> None:
+        """Wall time: the newest estimate with the newest measurement and reference."""
+        p_hat, v_hat = self.estimates.pop(stamp)
+        self.estimates.clear()
+        fault = ""
+        y = None
+        if self.measurements:
+            m_stamp = max(self.measurements)
+            if stamp - m_stamp <= self.input_timeout * 1e9:
+                y = self.measurements[m_stamp]
+            self.measurements = {m_stamp: self.measurements[m_stamp]}
+        newest = self.reference.newest()
+        if y is None:
+            fault = "no fresh measurement"
+        elif newest is None:
+            fault = "no reference yet"
+        elif stamp - newest > self.reference_timeout * 1e9:
+            fault = f"reference stale by {(stamp - newest) * 1e-9:.3f} s"
+        now = self.get_clock().now().nanoseconds
+        if not fault and now - stamp > self.input_timeout * 1e9:
+            fault = f"estimate stale by {(now - stamp) * 1e-9:.4f} s"
+        if fault:
+            self.zero(stamp, fault)
+            return
+        self.command(stamp, p_hat, v_hat, y, self.reference.at(stamp))
+
+    def command(self, stamp, p_hat, v_hat, y, ref) -> None:
+        if not (
+            np.all(np.isfinite(p_hat)) and np.all(np.isfinite(v_hat)) and np.all(np.isfinite(y))
+        ):
+            self.count["refused_inputs"] += 1
+            self.zero(stamp, "non-finite estimate or measurement")
+            return
+        u = self.controller.update(p_hat, v_hat, y, ref[0], ref[1], ref[2])
+        if self.controller.saturated.any():
+            self.count["saturated"] += 1
+        self.fault = ""
+        self.publish(stamp, u)
+        self.reference.forget_before(stamp)
+
+    def zero(self, stamp: int, fault: str) -> None:
+        if fault != self.fault:
+            self.get_logger().error(f"zero gradient: {fault}")
+        self.fault = fault
+        self.count["zero_commands"] += 1
+        self.publish(stamp, np.zeros(3))
+
+    def publish(self, stamp: int, u: np.ndarray) -> None:
+        msg = Vector3Stamped()
+        msg.header.stamp = common.ns_to_stamp(stamp)
+        msg.header.frame_id = common.VESSEL_FRAME
+        msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in u)
+        self.pub.publish(msg)
+        self.last_stamp = stamp
+        self.last_msg = msg
+        self.count["commands"] += 1
+
+    def publish_diagnostics(self) -> None:
+        level = (
+            common.ERROR if self.fault else (common.WARN if self.count["saturated"] else common.OK)
+        )
+        message = self.fault or "tracking"
+        self.diag_pub.publish(common.diagnostics_message(self, level, message, self.count))
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run(ControllerNode, "controller", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

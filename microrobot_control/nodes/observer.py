@@ -1,0 +1,191 @@
+"""Node ``observer``: the Luenberger observer of the three axes.
+
+Subscribes ``measured_position`` and ``applied_gradient`` (what really acted); publishes
+``state_estimate`` (nav_msgs/Odometry, stamped with the measurement it comes from) and
+``diagnostics``. Gains come from the ``observer`` section of a gains file (``--params-file``)
+and must pass the numpy verifier (Theorem 1) before anything is published.
+
+On sim time (lock-step) the estimate for measurement k is computed once the applied gradient
+of step k-1 is known, whatever order the two arrive in, so a run is reproducible bit for bit.
+On wall time the latest applied gradient is used.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+
+from ..certificates import observer_checks
+from ..config import AXES, config_path, load_scenario
+from ..errors import MicrorobotError
+from ..gains import observer_section
+from ..observer import LuenbergerObserver
+from . import common
+
+
+class ObserverNode(Node):
+    def __init__(self) -> None:
+        super().__init__("observer")
+        self.exit_status = 0
+        scenario_file = common.declare_str(
+            self,
+            "scenario_file",
+            "",
+            "scenario YAML for gravity and the initial estimate "
+            "('' = the bundled config/scenario_paper.yaml)",
+        )
+        self.from_first = common.declare_bool(
+            self,
+            "initialize_from_measurement",
+            False,
+            "start the estimate at the first measurement (zero velocity) instead of the "
+            "scenario's observer initial state",
+        )
+        self.timeout = common.declare_float(
+            self,
+            "applied_gradient_timeout",
+            0.01,
+            "wall-time mode: an applied gradient older than this [s] counts as zero",
+            low=1e-4,
+            high=10.0,
+        )
+        keys = [(f"L_{a}", 2) for a in AXES] + [(f"mu_{a}", 0) for a in AXES]
+        keys += [(f"Po_{a}", 4) for a in AXES] + [("a", 0), ("b", 0), ("sample_period", 0)]
+        params = common.declare_gains_section(self, keys)
+        try:
+            gains = observer_section(params, source="parameters", prefix="")
+            scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
+        except MicrorobotError as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        failing = [
+            f"{c.name} on {c.axis}"
+            for name, ax in zip(AXES, gains.axes, strict=True)
+            for c in observer_checks(name, ax, gains.a, gains.sample_period)
+            if not c.ok
+        ]
+        if failing:
+            raise common.NodeConfigError("observer gains fail verification: " + ", ".join(failing))
+        self.dt_ns = round(gains.sample_period * 1e9)
+        self.observer = LuenbergerObserver(
+            gains.a,
+            gains.b,
+            gains.L,
+            gains.sample_period,
+            gravity=scenario.gravity,
+            position0=scenario.observer_position0,
+            velocity0=scenario.observer_velocity0,
+        )
+        self.lockstep = bool(self.get_parameter("use_sim_time").value)
+
+        self.pub = common.make_publisher(self, Odometry, common.STATE_ESTIMATE, common.CHAIN_QOS)
+        self.diag_pub = common.make_publisher(
+            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        )
+        common.make_subscription(
+            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.CHAIN_QOS
+        )
+        common.make_subscription(
+            self, Vector3Stamped, common.APPLIED_GRADIENT, self.on_applied, common.CHAIN_QOS
+        )
+        self.pending: dict[int, np.ndarray] = {}
+        self.applied: dict[int, np.ndarray] = {}
+        self.last_stamp: int | None = None
+        self.last_msg: Odometry | None = None
+        self.latest_applied: tuple[int, np.ndarray] | None = None
+        self.count = {
+            "estimates": 0,
+            "refused_measurements": 0,
+            "refused_gradients": 0,
+            "duplicates": 0,
+        }
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.get_logger().info(
+            f"observer ready ({'lock-step, sim time' if self.lockstep else 'wall time'}), "
+            f"dt = {gains.sample_period:g} s"
+        )
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_measurement(self, msg: PointStamped) -> None:
+        y = np.array([msg.point.x, msg.point.y, msg.point.z])
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        if not np.all(np.isfinite(y)):
+            self.count["refused_measurements"] += 1
+            return
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            if stamp == self.last_stamp and self.last_msg is not None:
+                self.count["duplicates"] += 1
+                self.pub.publish(self.last_msg)  # a retried step: answer it again
+            return
+        if not self.lockstep:
+            if self.latest_applied is not None and (
+                stamp - self.latest_applied[0] > self.timeout * 1e9
+            ):
+                self.observer.apply(np.zeros(3))
+            self.estimate(stamp, y)
+            return
+        self.pending[stamp] = y
+        self.process()
+
+    def on_applied(self, msg: Vector3Stamped) -> None:
+        u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        if not np.all(np.isfinite(u)):
+            self.count["refused_gradients"] += 1
+            u = np.zeros(3)  # the coil driver never applies a non-finite gradient
+        if not self.lockstep:
+            self.latest_applied = (stamp, u)
+            self.observer.apply(u)
+            return
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            return
+        self.applied[stamp] = u
+        self.process()
+
+    # -- lock-step ordering -----------------------------------------------------------------
+    def process(self) -> None:
+        while self.pending:
+            stamp = min(self.pending)
+            if self.last_stamp is not None:
+                u = self.applied.pop(self.last_stamp, None)
+                if u is None:
+                    return  # the gradient that acted over the last period is not known yet
+                self.observer.apply(u)
+            elif self.from_first:
+                self.observer.reset(self.pending[stamp])
+            self.estimate(stamp, self.pending.pop(stamp))
+        for old in [s for s in self.applied if self.last_stamp is not None and s < self.last_stamp]:
+            del self.applied[old]
+
+    def estimate(self, stamp: int, y: np.ndarray) -> None:
+        if self.last_stamp is None and self.from_first and not self.lockstep:
+            self.observer.reset(y)
+        p, v = self.observer.update(y)
+        msg = Odometry()
+        msg.header.stamp = common.ns_to_stamp(stamp)
+        msg.header.frame_id = common.VESSEL_FRAME
+        msg.child_frame_id = "microrobot"
+        msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = map(float, p)
+        msg.pose.pose.orientation.w = 1.0
+        msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.linear.z = map(float, v)
+        self.pub.publish(msg)
+        self.last_stamp = stamp
+        self.last_msg = msg
+        self.count["estimates"] += 1
+
+    def publish_diagnostics(self) -> None:
+        refused = self.count["refused_measurements"] + self.count["refused_gradients"]
+        level = common.WARN if refused else common.OK
+        message = f"{refused} non-finite inputs refused" if refused else "estimating"
+        self.diag_pub.publish(common.diagnostics_message(self, level, message, self.count))
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run(ObserverNode, "observer", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,293 @@
+"""Node ``plant_simulator``: the microrobot and its vision system, simulated.
+
+Publishes ``measured_position`` (noisy, frame ``vessel``), ``ground_truth`` (nav_msgs/Odometry)
+and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
+
+* **lock-step** (``mode: lockstep``): publish ``/clock`` = t_k and the measurement of step k,
+  wait for the applied gradient stamped t_k, advance the plant one period with it, repeat. A
+  step that gets no answer within ``retry_period`` (wall time) is published again (the other
+  nodes answer a repeated stamp idempotently), which also covers the start-up, while discovery
+  completes. This node is the clock: it runs on wall time itself (``use_sim_time`` false).
+* **real time** (``mode: realtime``): a wall-clock timer at the scenario's rate advances the
+  plant with the latest applied gradient (zero when it is older than ``gradient_timeout``) and
+  publishes the measurement stamped with the wall clock.
+
+Diagnostics report steps, rate, and the wall-time latency from publishing a measurement to
+receiving the applied gradient that answers it.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from ..config import config_path, load_robot, load_scenario
+from ..errors import MicrorobotError
+from ..plant import MicrorobotPlant, ScenarioSignals
+from . import common
+
+
+class PlantSimulator(Node):
+    def __init__(self) -> None:
+        super().__init__("plant_simulator")
+        self.exit_status = 0
+        self.done = False
+        robot_file = common.declare_str(
+            self, "robot_file", "", "the simulated (true) robot ('' = config/robot.yaml)"
+        )
+        scenario_file = common.declare_str(
+            self, "scenario_file", "", "scenario YAML ('' = config/scenario_paper.yaml)"
+        )
+        self.mode = common.declare_str(
+            self, "mode", "lockstep", "how the plant steps", choices=("lockstep", "realtime")
+        )
+        seed = common.declare_int(
+            self, "seed", -1, "seed of D and of the noise (-1: the scenario's)", low=-1
+        )
+        self.duration = common.declare_float(
+            self,
+            "duration",
+            0.0,
+            "stop after this much simulated time [s] (0: never)",
+            low=0.0,
+            high=1e7,
+        )
+        self.min_subscribers = common.declare_int(
+            self,
+            "min_subscribers",
+            2,
+            "lock-step: start once measured_position has this many subscribers",
+            low=0,
+            high=100,
+        )
+        self.start_delay = common.declare_float(
+            self,
+            "start_delay",
+            0.5,
+            "lock-step: wall time to wait after that [s]",
+            low=0.0,
+            high=60.0,
+        )
+        self.retry_period = common.declare_float(
+            self,
+            "retry_period",
+            0.25,
+            "lock-step: republish an unanswered step after [s]",
+            low=0.01,
+            high=60.0,
+        )
+        self.gradient_timeout = common.declare_float(
+            self,
+            "gradient_timeout",
+            0.005,
+            "real time: an applied gradient older than this [s] counts as zero",
+            low=1e-4,
+            high=10.0,
+        )
+        if self.get_parameter("use_sim_time").value and self.mode == "lockstep":
+            raise common.NodeConfigError(
+                "the lock-step plant is the clock: run it with use_sim_time false"
+            )
+        try:
+            robot = load_robot(robot_file or config_path("robot.yaml"))
+            self.scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
+        except MicrorobotError as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        sc = self.scenario
+        self.dt_ns = round(sc.dt * 1e9)
+        self.plant = MicrorobotPlant(
+            robot.a, robot.b, sc.dt, position0=sc.position0, velocity0=sc.velocity0
+        )
+        self.signals = ScenarioSignals(sc, seed=None if seed < 0 else seed)
+        self.block = 1000
+        self.k = 0
+        self._load_block()
+
+        self.measure_pub = common.make_publisher(
+            self, PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS
+        )
+        self.truth_pub = common.make_publisher(
+            self, Odometry, common.GROUND_TRUTH, common.CHAIN_QOS
+        )
+        self.diag_pub = common.make_publisher(
+            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        )
+        self.clock_pub = (
+            common.make_publisher(self, Clock, common.CLOCK, common.CLOCK_QOS)
+            if self.mode == "lockstep"
+            else None
+        )
+        common.make_subscription(
+            self, Vector3Stamped, common.APPLIED_GRADIENT, self.on_applied, common.CHAIN_QOS
+        )
+        self.sent_wall: dict[int, float] = {}
+        self.latencies: list[float] = []
+        self.on_time = 0
+        self.late = 0
+        self.latest_applied: tuple[int, np.ndarray] | None = None
+        self.started = False
+        self.matched_at: float | None = None
+        self.last_publish_wall = 0.0
+        self.rate_window = (time.monotonic(), 0)
+        self.create_timer(1.0, self.publish_diagnostics)
+        if self.mode == "lockstep":
+            self.create_timer(0.01, self.lockstep_tick)
+        else:
+            self.create_timer(sc.dt, self.realtime_tick)
+        self.get_logger().info(
+            f"plant ready: {self.mode}, {sc.sample_rate:g} Hz, seed "
+            f"{sc.seed if seed < 0 else seed}, robot {robot.source}"
+        )
+
+    # -- signals ---------------------------------------------------------------------------------
+    def _load_block(self) -> None:
+        self.block_start = self.k
+        self.w, self.noise = self.signals.window(self.k, self.k + self.block)
+
+    def _signals(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.k >= self.block_start + self.block:
+            self._load_block()
+        i = self.k - self.block_start
+        return self.w[i], self.noise[i]
+
+    # -- publishing --------------------------------------------------------------------------------
+    def publish_step(self, stamp_ns: int) -> None:
+        _, noise = self._signals()
+        stamp = common.ns_to_stamp(stamp_ns)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=stamp))
+        p = self.plant.state[:, 0]
+        v = self.plant.state[:, 1]
+        truth = Odometry()
+        truth.header.stamp = stamp
+        truth.header.frame_id = common.VESSEL_FRAME
+        truth.child_frame_id = "microrobot"
+        truth.pose.pose.position.x, truth.pose.pose.position.y, truth.pose.pose.position.z = (
+            float(x) for x in p
+        )
+        truth.pose.pose.orientation.w = 1.0
+        truth.twist.twist.linear.x, truth.twist.twist.linear.y, truth.twist.twist.linear.z = (
+            float(x) for x in v
+        )
+        self.truth_pub.publish(truth)
+        y = p + noise
+        msg = PointStamped()
+        msg.header.stamp = stamp
+        msg.header.frame_id = common.VESSEL_FRAME
+        msg.point.x, msg.point.y, msg.point.z = (float(x) for x in y)
+        now = time.perf_counter()
+        self.sent_wall.setdefault(stamp_ns, now)
+        self.last_publish_wall = now
+        self.measure_pub.publish(msg)
+
+    def advance(self, u: np.ndarray) -> None:
+        w, _ = self._signals()
+        self.plant.step(u, w)
+        self.k += 1
+
+    # -- lock-step ------------------------------------------------------------------------------
+    def lockstep_tick(self) -> None:
+        now = time.perf_counter()
+        if not self.started:
+            if self.measure_pub.get_subscription_count() < self.min_subscribers:
+                return
+            if self.matched_at is None:
+                self.matched_at = now
+            if now - self.matched_at < self.start_delay:
+                return
+            self.started = True
+            self.get_logger().info("subscribers matched: starting at t = 0")
+            self.publish_step(0)
+            return
+        if self.done:
+            return
+        if now - self.last_publish_wall > self.retry_period:
+            self.publish_step(self.k * self.dt_ns)
+
+    def on_applied(self, msg: Vector3Stamped) -> None:
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
+        if not np.all(np.isfinite(u)):
+            u = np.zeros(3)
+        sent = self.sent_wall.pop(stamp, None)
+        if sent is not None:
+            latency = time.perf_counter() - sent
+            self.latencies.append(latency)
+        if self.mode == "realtime":
+            self.latest_applied = (stamp, u)
+            return
+        if not self.started or stamp != self.k * self.dt_ns or self.done:
+            return  # a duplicate answer, or one for a step already taken
+        self.advance(u)
+        if self.duration > 0.0 and self.k * self.dt_ns >= self.duration * 1e9:
+            self.publish_step(self.k * self.dt_ns)
+            self.done_at_end()
+            return
+        self.publish_step(self.k * self.dt_ns)
+
+    def done_at_end(self) -> None:
+        self.get_logger().info(f"duration reached after {self.k} steps")
+        self.done = True
+
+    # -- real time --------------------------------------------------------------------------------
+    def realtime_tick(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        if self.k > 0:
+            u = np.zeros(3)
+            if self.latest_applied is not None:
+                stamp, value = self.latest_applied
+                if now_ns - stamp <= self.gradient_timeout * 1e9:
+                    u = value
+                if stamp == self.last_stamp:
+                    self.on_time += 1
+                else:
+                    self.late += 1
+            else:
+                self.late += 1
+            self.advance(u)
+        self.last_stamp = now_ns
+        for old in [s for s in self.sent_wall if s < now_ns - int(1e9)]:
+            del self.sent_wall[old]
+        self.publish_step(now_ns)
+        if self.duration > 0.0 and self.k * self.scenario.dt >= self.duration:
+            self.done = True
+
+    # -- diagnostics -------------------------------------------------------------------------------
+    def publish_diagnostics(self) -> None:
+        t0, k0 = self.rate_window
+        now = time.monotonic()
+        rate = (self.k - k0) / max(now - t0, 1e-9)
+        self.rate_window = (now, self.k)
+        values: dict[str, object] = {
+            "steps": self.k,
+            "sim_time_s": self.k * self.scenario.dt,
+            "rate_hz": round(rate, 1),
+            "mode": self.mode,
+        }
+        if self.latencies:
+            lat = np.array(self.latencies) * 1e3
+            values.update(
+                latency_p50_ms=round(float(np.percentile(lat, 50)), 4),
+                latency_p99_ms=round(float(np.percentile(lat, 99)), 4),
+                latency_max_ms=round(float(lat.max()), 4),
+            )
+        if self.mode == "realtime":
+            values.update(on_time=self.on_time, late=self.late)
+        self.latencies = []
+        waiting = self.mode == "lockstep" and not self.started
+        message = "waiting for subscribers" if waiting else "stepping"
+        self.diag_pub.publish(common.diagnostics_message(self, common.OK, message, values))
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run(PlantSimulator, "plant_simulator", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
