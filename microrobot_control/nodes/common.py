@@ -5,10 +5,14 @@ Nothing here holds control math; see the package's core modules for that.
 QoS choices (documented in the README):
 
 * control chain (``measured_position``, ``ground_truth``, ``state_estimate``,
-  ``gradient_command``, ``applied_gradient``): reliable, volatile, keep last 100. Lock-step
-  must not lose a sample; on loopback a reliable sample costs no more than a best-effort one
-  unless it is lost, and the depth absorbs a slow subscriber for 100 ms at 1 kHz.
-* ``reference``: reliable, keep last 2000, since the bag player publishes a look-ahead burst.
+  ``gradient_command``, ``applied_gradient``): reliable, transient local, keep last 100.
+  Lock-step must not lose a sample; on loopback a reliable sample costs no more than a
+  best-effort one unless it is lost, and the depth absorbs a slow subscriber for 100 ms at
+  1 kHz. Transient local because discovery is not simultaneous: a subscription matched a few
+  milliseconds late (the observer to the coil driver, say) still gets the first samples.
+  A volatile subscriber (a user's tool) is compatible and just gets no history.
+* ``reference``: the same with keep last 2000, since the bag player publishes a look-ahead
+  burst.
 * ``/clock``: reliable publisher, keep last 10 (rclpy's own time source subscribes best effort,
   which is compatible).
 * ``diagnostics``: reliable, keep last 10.
@@ -19,6 +23,7 @@ Every publisher and subscription logs an incompatible-QoS event as an error.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import threading
@@ -29,7 +34,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -73,13 +78,13 @@ CHAIN_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=100,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 REFERENCE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=2000,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -166,6 +171,16 @@ def make_subscription(
 # parameters
 
 
+def _declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
+    try:
+        return node.declare_parameter(name, default, descriptor).value
+    except rclpy.exceptions.InvalidParameterTypeException:
+        kind = type(default).__name__.replace("str", "string").replace("float", "double")
+        raise NodeConfigError(f"parameter {name}: expected a {kind}") from None
+    except rclpy.exceptions.InvalidParameterValueException as exc:
+        raise NodeConfigError(f"parameter {name}: {exc}") from None
+
+
 def declare_float(
     node: Node,
     name: str,
@@ -175,14 +190,20 @@ def declare_float(
     low: float = -1e300,
     high: float = 1e300,
 ) -> float:
-    """Declare a double parameter with a range; return its value, checked against the range."""
+    """Declare a double parameter with a range; return its value, checked against the range.
+
+    An integer (``-p duration:=3``) is accepted as the same double.
+    """
     descriptor = ParameterDescriptor(
-        description=description,
-        floating_point_range=[FloatingPointRange(from_value=low, to_value=high, step=0.0)],
+        description=f"{description} [range {low:g} to {high:g}]", dynamic_typing=True
     )
-    value = node.declare_parameter(name, float(default), descriptor).value
+    value = _declare(node, name, float(default), descriptor)
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
     if not isinstance(value, float) or not math.isfinite(value) or not low <= value <= high:
-        raise NodeConfigError(f"parameter {name} = {value!r} must be in [{low:g}, {high:g}]")
+        raise NodeConfigError(
+            f"parameter {name} = {value!r} must be a number in [{low:g}, {high:g}]"
+        )
     return value
 
 
@@ -193,7 +214,7 @@ def declare_int(
         description=description,
         integer_range=[IntegerRange(from_value=low, to_value=high, step=1)],
     )
-    value = node.declare_parameter(name, int(default), descriptor).value
+    value = _declare(node, name, int(default), descriptor)
     if not isinstance(value, int) or not low <= value <= high:
         raise NodeConfigError(f"parameter {name} = {value!r} must be in [{low}, {high}]")
     return value
@@ -203,9 +224,7 @@ def declare_str(
     node: Node, name: str, default: str, description: str, choices: Sequence[str] | None = None
 ) -> str:
     extra = f" (one of: {', '.join(choices)})" if choices else ""
-    value = node.declare_parameter(
-        name, default, ParameterDescriptor(description=description + extra)
-    ).value
+    value = _declare(node, name, default, ParameterDescriptor(description=description + extra))
     if not isinstance(value, str):
         raise NodeConfigError(f"parameter {name} = {value!r} must be a string")
     if choices is not None and value not in choices:
@@ -214,9 +233,7 @@ def declare_str(
 
 
 def declare_bool(node: Node, name: str, default: bool, description: str) -> bool:
-    value = node.declare_parameter(
-        name, bool(default), ParameterDescriptor(description=description)
-    ).value
+    value = _declare(node, name, bool(default), ParameterDescriptor(description=description))
     if not isinstance(value, bool):
         raise NodeConfigError(f"parameter {name} = {value!r} must be true or false")
     return value
@@ -226,9 +243,9 @@ def declare_vector(
     node: Node, name: str, default: Sequence[float], description: str, length: int = 3
 ) -> np.ndarray:
     """Declare a double-array parameter of fixed length (finite entries)."""
-    value = node.declare_parameter(
-        name, [float(v) for v in default], ParameterDescriptor(description=description)
-    ).value
+    value = _declare(
+        node, name, [float(v) for v in default], ParameterDescriptor(description=description)
+    )
     try:
         array = np.asarray(list(value), dtype=float)
     except (TypeError, ValueError):
@@ -303,6 +320,19 @@ ERROR = DiagnosticStatus.ERROR
 # main
 
 
+def make_executor():
+    """The executor of every node: ``MICROROBOT_EXECUTOR`` = ``single`` (default) or ``events``
+    (rclpy's experimental EventsExecutor; see benchmarks/ for the measured difference)."""
+    kind = os.environ.get("MICROROBOT_EXECUTOR", "single")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    if kind != "single":
+        raise NodeConfigError(f"MICROROBOT_EXECUTOR={kind!r}: must be 'single' or 'events'")
+    return SingleThreadedExecutor()
+
+
 def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = None) -> int:
     """Init, build the node, spin until SIGINT/SIGTERM or the node is done, then clean up.
 
@@ -322,7 +352,7 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
     status = 0
     try:
         node = node_factory()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok() and not getattr(node, "done", False):
             executor.spin_once(timeout_sec=0.05)
