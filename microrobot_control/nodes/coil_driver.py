@@ -29,8 +29,9 @@ def saturate(u: np.ndarray, u_max: float, policy: str) -> np.ndarray:
 
 
 class CoilDriver(Node):
-    def __init__(self) -> None:
-        super().__init__("coil_driver")
+    def __init__(self, **kwargs) -> None:
+        # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
+        super().__init__("coil_driver", **kwargs)
         self.exit_status = 0
         robot_file = common.declare_str(
             self,

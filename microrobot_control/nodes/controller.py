@@ -74,8 +74,9 @@ class ReferenceBuffer:
 
 
 class ControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__("controller")
+    def __init__(self, **kwargs) -> None:
+        # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
+        super().__init__("controller", **kwargs)
         self.exit_status = 0
         scenario_file = common.declare_str(
             self,

@@ -28,8 +28,9 @@ from . import common
 
 
 class ObserverNode(Node):
-    def __init__(self) -> None:
-        super().__init__("observer")
+    def __init__(self, **kwargs) -> None:
+        # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
+        super().__init__("observer", **kwargs)
         self.exit_status = 0
         scenario_file = common.declare_str(
             self,

@@ -34,8 +34,9 @@ from . import common
 
 
 class PlantSimulator(Node):
-    def __init__(self) -> None:
-        super().__init__("plant_simulator")
+    def __init__(self, **kwargs) -> None:
+        # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
+        super().__init__("plant_simulator", **kwargs)
         self.exit_status = 0
         self.done = False
         robot_file = common.declare_str(
