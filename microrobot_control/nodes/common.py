@@ -346,7 +346,13 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
     def request_stop(signum: int, frame: Any) -> None:
         stop.set()
 
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy._rclpy_pybind11.RCLError as exc:
+        # A malformed --ros-args or parameter file: rcl's message, first line only.
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "bad --ros-args"
+        print(f"{name}: error: {first}", file=sys.stderr)
+        return EXIT_CONFIG
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     status = 0

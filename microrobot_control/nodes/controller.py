@@ -238,7 +238,9 @@ class ControllerNode(Node):
             p_hat, v_hat = self.estimates.pop(stamp)
             self.measurements.pop(stamp)
             self.command(stamp, p_hat, v_hat, y, self.reference.at(stamp))
-        for old in [s for s in self.measurements if self.last_stamp and s <= self.last_stamp]:
+        for old in [
+            s for s in self.measurements if self.last_stamp is not None and s <= self.last_stamp
+        ]:
             del self.measurements[old]
 
     def command_latest(self, stamp: int) -> None:

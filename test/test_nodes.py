@@ -1,0 +1,601 @@
+"""Node-level contract tests: each node in a private rclpy context, driven by a helper node.
+
+Every test gets a fresh ROS_DOMAIN_ID and localhost-only discovery (DESIGN.md's network rule),
+its own rclpy context and executor, and spins in bounded loops. The nodes' outputs are compared
+with the core classes (observer, controller, plant) run on the same inputs. The last tests start
+the nodes as processes and check that a bad configuration ends with one line and status 2.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import random
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from geometry_msgs.msg import PointStamped, Transform, Twist, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+from microrobot_control.config import load_robot, load_scenario
+from microrobot_control.controller import TrackingController
+from microrobot_control.nodes import common
+from microrobot_control.nodes.coil_driver import CoilDriver
+from microrobot_control.nodes.controller import ControllerNode
+from microrobot_control.nodes.observer import ObserverNode
+from microrobot_control.nodes.plant_simulator import PlantSimulator
+from microrobot_control.observer import LuenbergerObserver
+from microrobot_control.plant import MicrorobotPlant, ScenarioSignals
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+GAINS = CONFIG / "gains.yaml"
+PAPER_GAINS = CONFIG / "paper_gains.yaml"
+U_MAX = 0.0783532  # T/m, F_max / (V M) of config/robot.yaml
+MS = 1_000_000  # ns
+SIM_TIME = Parameter("use_sim_time", Parameter.Type.BOOL, True)
+WINDOW = 0.3  # s of spinning before asserting that nothing came
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def spin_until(
+    executor: SingleThreadedExecutor, predicate: Callable[[], bool], timeout: float = 5.0
+) -> bool:
+    """Spin until ``predicate()`` holds or ``timeout`` [s] of wall time passed; return it."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return bool(predicate())
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+def to_parameter(name: str, value: Any) -> Parameter:
+    """A gains-file entry as the typed parameter the nodes declare."""
+    if isinstance(value, bool):
+        return Parameter(name, Parameter.Type.BOOL, value)
+    if isinstance(value, str):
+        return Parameter(name, Parameter.Type.STRING, value)
+    if isinstance(value, list | tuple):
+        return Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+    if isinstance(value, int | float):
+        return Parameter(name, Parameter.Type.DOUBLE, float(value))
+    raise TypeError(f"{name}: cannot pass {value!r} as a parameter")
+
+
+def section(path: Path, node: str) -> dict[str, Any]:
+    return yaml.safe_load(path.read_text(encoding="utf-8"))[node]["ros__parameters"]
+
+
+def gains_parameters(path: Path, node: str, **changes: Any) -> list[Parameter]:
+    values = dict(section(path, node), **changes)
+    return [to_parameter(k, v) for k, v in values.items()]
+
+
+def vec3(x: Any) -> np.ndarray:
+    return np.array([x.x, x.y, x.z])
+
+
+def vector_msg(stamp_ns: int, u: Any) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = common.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = common.VESSEL_FRAME
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in u)
+    return msg
+
+
+def point_msg(stamp_ns: int, y: Any) -> PointStamped:
+    msg = PointStamped()
+    msg.header.stamp = common.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = common.VESSEL_FRAME
+    msg.point.x, msg.point.y, msg.point.z = (float(v) for v in y)
+    return msg
+
+
+def odometry_msg(stamp_ns: int, p: Any, v: Any) -> Odometry:
+    msg = Odometry()
+    msg.header.stamp = common.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = common.VESSEL_FRAME
+    msg.child_frame_id = "microrobot"
+    pos, vel = msg.pose.pose.position, msg.twist.twist.linear
+    pos.x, pos.y, pos.z = (float(x) for x in p)
+    msg.pose.pose.orientation.w = 1.0
+    vel.x, vel.y, vel.z = (float(x) for x in v)
+    return msg
+
+
+def reference_msg(stamp_ns: int, p: Any, v: Any, a: Any) -> MultiDOFJointTrajectory:
+    msg = MultiDOFJointTrajectory()
+    msg.header.stamp = common.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = common.VESSEL_FRAME
+    transform = Transform()
+    tr = transform.translation
+    tr.x, tr.y, tr.z = (float(x) for x in p)
+    transform.rotation.w = 1.0
+    velocity, acceleration = Twist(), Twist()
+    velocity.linear.x, velocity.linear.y, velocity.linear.z = (float(x) for x in v)
+    acceleration.linear.x, acceleration.linear.y, acceleration.linear.z = (float(x) for x in a)
+    msg.points = [
+        MultiDOFJointTrajectoryPoint(
+            transforms=[transform], velocities=[velocity], accelerations=[acceleration]
+        )
+    ]
+    return msg
+
+
+def stamp_ns(msg: Any) -> int:
+    return common.stamp_to_ns(msg.header.stamp)
+
+
+def stamped(inbox: list, ns: int) -> list:
+    return [m for m in inbox if stamp_ns(m) == ns]
+
+
+class Graph:
+    """A private context, its executor, the nodes under test and a helper node."""
+
+    def __init__(self, ctx: Context) -> None:
+        self.ctx = ctx
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.nodes: list[Any] = []
+        self.helper = self.add(rclpy.create_node("contract_test_helper", context=ctx))
+
+    def add(self, node: Any) -> Any:
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def publisher(self, msg_type: Any, topic: str, qos: Any = common.CHAIN_QOS) -> Any:
+        return self.helper.create_publisher(msg_type, topic, qos)
+
+    def inbox(self, msg_type: Any, topic: str, qos: Any = common.CHAIN_QOS) -> list:
+        received: list = []
+        self.helper.create_subscription(msg_type, topic, received.append, qos)
+        return received
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+        return spin_until(self.executor, predicate, timeout)
+
+    def spin_for(self, duration: float) -> None:
+        spin_until(self.executor, lambda: False, duration)
+
+    def matched(self, *publishers: Any) -> None:
+        assert self.spin_until(lambda: all(p.get_subscription_count() > 0 for p in publishers))
+
+    def now_ns(self) -> int:
+        return self.helper.get_clock().now().nanoseconds
+
+    def close(self) -> None:
+        for node in self.nodes:
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    """Localhost discovery and a fresh domain of this test's own (set before any init)."""
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(101, 230)))
+    return dict(os.environ)
+
+
+@pytest.fixture
+def graph(ros_env: dict[str, str]) -> Iterator[Graph]:
+    ctx = Context()
+    rclpy.init(context=ctx)
+    g = Graph(ctx)
+    try:
+        yield g
+    finally:
+        g.close()
+        rclpy.shutdown(context=ctx)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(CONFIG / "scenario_paper.yaml")
+
+
+# ---------------------------------------------------------------------------------------------
+# coil_driver
+
+
+def set_sim_time(graph: Graph, node: Any, t_ns: int) -> None:
+    clock = graph.publisher(Clock, common.CLOCK, common.CLOCK_QOS)
+    graph.matched(clock)
+    clock.publish(Clock(clock=common.ns_to_stamp(t_ns)))
+    assert graph.spin_until(lambda: node.get_clock().now().nanoseconds == t_ns)
+
+
+def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    t = 2_500 * MS
+    set_sim_time(graph, driver, t)  # well past future_tolerance from sim time 0
+
+    command.publish(vector_msg(t, [1.0, -1.0, 0.01]))
+    assert graph.spin_until(lambda: len(applied) == 1)
+    assert stamp_ns(applied[0]) == t
+    assert applied[0].header.frame_id == common.VESSEL_FRAME
+    np.testing.assert_allclose(vec3(applied[0].vector), [U_MAX, -U_MAX, 0.01], rtol=1e-6)
+
+    command.publish(vector_msg(t + MS, [math.nan, 0.01, 0.01]))
+    assert graph.spin_until(lambda: len(applied) == 2)
+    assert stamp_ns(applied[1]) == t + MS
+    np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
+
+    command.publish(vector_msg(t + 2 * MS, [0.01, 0.02, -0.03]))
+    assert graph.spin_until(lambda: len(applied) == 3)
+    np.testing.assert_allclose(vec3(applied[2].vector), [0.01, 0.02, -0.03], rtol=1e-12)
+
+    driver.on_shutdown()
+    assert graph.spin_until(lambda: len(applied) == 4)
+    np.testing.assert_allclose(vec3(applied[3].vector), np.zeros(3), atol=0.0)
+
+
+def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
+    driver = graph.add(
+        CoilDriver(
+            context=graph.ctx,
+            parameter_overrides=[SIM_TIME, Parameter("saturation", Parameter.Type.STRING, "scale")],
+        )
+    )
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    t = 40 * MS
+    set_sim_time(graph, driver, t)
+    u = np.array([1.0, -1.0, 0.01])
+    command.publish(vector_msg(t, u))
+    assert graph.spin_until(lambda: len(applied) == 1)
+    assert stamp_ns(applied[0]) == t
+    np.testing.assert_allclose(vec3(applied[0].vector), u * U_MAX / 1.0, rtol=1e-6)
+
+
+def test_coil_driver_rejects_bad_saturation(graph: Graph) -> None:
+    with pytest.raises(common.NodeConfigError, match="saturation"):
+        CoilDriver(
+            context=graph.ctx,
+            parameter_overrides=[Parameter("saturation", Parameter.Type.STRING, "bogus")],
+        )
+
+
+def test_coil_driver_wall_time_stale_and_watchdog(graph: Graph) -> None:
+    timeout = 0.5  # s; long enough that a fresh command is never stale on a loaded machine
+    graph.add(
+        CoilDriver(
+            context=graph.ctx,
+            parameter_overrides=[Parameter("command_timeout", Parameter.Type.DOUBLE, timeout)],
+        )
+    )
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    graph.matched(command)
+
+    old = graph.now_ns() - 1_000 * MS
+    command.publish(vector_msg(old, [0.01, 0.01, 0.01]))
+    assert graph.spin_until(lambda: len(applied) == 1)
+    assert stamp_ns(applied[0]) == old
+    np.testing.assert_allclose(vec3(applied[0].vector), np.zeros(3), atol=0.0)
+
+    fresh = graph.now_ns()
+    command.publish(vector_msg(fresh, [0.01, -0.02, 0.03]))
+    assert graph.spin_until(lambda: len(applied) == 2)
+    assert stamp_ns(applied[1]) == fresh
+    np.testing.assert_allclose(vec3(applied[1].vector), [0.01, -0.02, 0.03], rtol=1e-12)
+
+    # No further command: the watchdog must bring the coils to zero by itself.
+    assert graph.spin_until(lambda: len(applied) >= 3, timeout=5.0)
+    assert stamp_ns(applied[2]) > fresh
+    np.testing.assert_allclose(vec3(applied[2].vector), np.zeros(3), atol=0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# observer
+
+
+def reference_observer(scenario) -> LuenbergerObserver:
+    g = section(GAINS, "observer")
+    return LuenbergerObserver(
+        g["a"],
+        g["b"],
+        np.array([g["L_x"], g["L_y"], g["L_z"]]),
+        g["sample_period"],
+        gravity=scenario.gravity,
+        position0=scenario.observer_position0,
+        velocity0=scenario.observer_velocity0,
+    )
+
+
+def observer_node(graph: Graph, **changes: Any) -> ObserverNode:
+    overrides = [SIM_TIME, *gains_parameters(GAINS, "observer", **changes)]
+    return ObserverNode(context=graph.ctx, parameter_overrides=overrides)
+
+
+def assert_estimate(msg: Odometry, p: np.ndarray, v: np.ndarray) -> None:
+    np.testing.assert_allclose(vec3(msg.pose.pose.position), p, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(vec3(msg.twist.twist.linear), v, rtol=1e-12, atol=1e-12)
+
+
+def test_observer_lockstep_matches_the_class(graph: Graph, scenario) -> None:
+    node = graph.add(observer_node(graph))
+    estimates = graph.inbox(Odometry, common.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    graph.matched(measured, applied)
+    expected = reference_observer(scenario)
+    y0 = np.array([1.01e-3, 0.99e-3, 2.49e-3])
+    y1 = np.array([1.02e-3, 0.98e-3, 2.47e-3])
+    y2 = np.array([1.03e-3, 0.97e-3, 2.46e-3])
+    u0 = np.array([0.02, -0.01, -0.03])
+    u1 = np.array([-0.01, 0.03, 0.005])
+
+    measured.publish(point_msg(0, y0))
+    assert graph.spin_until(lambda: len(estimates) == 1)
+    assert stamp_ns(estimates[0]) == 0
+    assert estimates[0].header.frame_id == common.VESSEL_FRAME
+    p, v = expected.update(y0)
+    assert_estimate(estimates[0], p, v)
+    assert not np.allclose(p, scenario.observer_position0)  # the measurement did count
+
+    # Measurement 1 ms first: it must wait for the gradient that acted over [0, 1 ms).
+    measured.publish(point_msg(MS, y1))
+    assert graph.spin_until(lambda: MS in node.pending)  # it did arrive before the gradient
+    graph.spin_for(WINDOW)
+    assert len(estimates) == 1
+    applied.publish(vector_msg(0, u0))
+    assert graph.spin_until(lambda: len(estimates) == 2)
+    assert stamp_ns(estimates[1]) == MS
+    expected.apply(u0)
+    p1, v1 = expected.update(y1)
+    assert_estimate(estimates[1], p1, v1)
+
+    # A retried step: the same stamp again gets the same answer, without a second update.
+    measured.publish(point_msg(MS, y1))
+    assert graph.spin_until(lambda: len(estimates) == 3)
+    assert stamp_ns(estimates[2]) == MS
+    assert_estimate(estimates[2], p1, v1)
+
+    # A non-finite measurement is refused; the finite one of the same stamp is still answered.
+    applied.publish(vector_msg(MS, u1))
+    measured.publish(point_msg(2 * MS, [math.nan, 1e-3, 2e-3]))
+    graph.spin_for(WINDOW)
+    assert len(estimates) == 3
+    measured.publish(point_msg(2 * MS, y2))
+    assert graph.spin_until(lambda: len(estimates) == 4)
+    assert stamp_ns(estimates[3]) == 2 * MS
+    expected.apply(u1)
+    assert_estimate(estimates[3], *expected.update(y2))
+    assert len(stamped(estimates, 0)) == 1
+
+
+def test_observer_refuses_unverified_gains(graph: Graph) -> None:
+    with pytest.raises(common.NodeConfigError, match="verification"):
+        observer_node(graph, Po_x=[1.0, 0.0, 0.0, -1.0])
+
+
+def test_observer_without_gains(graph: Graph) -> None:
+    with pytest.raises(common.NodeConfigError, match="--params-file"):
+        ObserverNode(context=graph.ctx, parameter_overrides=[SIM_TIME])
+
+
+# ---------------------------------------------------------------------------------------------
+# controller
+
+
+def reference_controller(scenario) -> TrackingController:
+    g = section(GAINS, "controller")
+    return TrackingController(
+        g["a"],
+        g["b"],
+        np.array([g["K_x"], g["K_y"], g["K_z"]]),
+        g["u_max"],
+        scenario.dt,
+        gravity=scenario.gravity,
+        feed_gravity=g["feed_gravity"],
+        integrate_measurement=True,
+    )
+
+
+def controller_node(graph: Graph, path: Path = GAINS, extra: tuple = (SIM_TIME,)) -> Any:
+    overrides = [*extra, *gains_parameters(path, "controller")]
+    return ControllerNode(context=graph.ctx, parameter_overrides=overrides)
+
+
+def test_controller_lockstep_matches_the_class_and_interpolates(graph: Graph, scenario) -> None:
+    node = graph.add(controller_node(graph))
+    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
+    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    graph.matched(estimate, measured, reference)
+    expected = reference_controller(scenario)
+
+    # Small errors: the command must stay inside u_max, or the comparison would be trivial.
+    ref0 = np.array([[1.0e-3, 1.0e-3, 2.5e-3], [1e-4, -2e-4, 3e-4], [0.01, 0.02, -0.01]])
+    ref2 = np.array([[1.02e-3, 0.98e-3, 2.53e-3], [3e-4, -1e-4, 1e-4], [0.03, -0.02, 0.01]])
+    p0, v0, y0 = ref0[0] + [2e-6, -3e-6, 1e-6], np.array([2e-4, -1e-4, 1e-4]), ref0[0] + 1e-6
+    s = 0
+    reference.publish(reference_msg(s, *ref0))
+    estimate.publish(odometry_msg(s, p0, v0))
+    measured.publish(point_msg(s, y0))
+    assert graph.spin_until(lambda: len(commands) == 1)
+    assert stamp_ns(commands[0]) == s
+    u0 = expected.update(p0, v0, y0, *ref0)
+    assert np.all(np.abs(u0) < U_MAX) and np.all(np.abs(u0) > 1e-4)
+    np.testing.assert_allclose(vec3(commands[0].vector), u0, rtol=1e-9, atol=1e-15)
+
+    # Step 1 ms with the reference only up to 0 ms = s - 1 ms: no command until a later sample.
+    s = MS
+    p1, v1, y1 = ref0[0] + [4e-6, -1e-6, 3e-6], np.array([1e-4, 2e-4, -1e-4]), ref0[0] + 3e-6
+    estimate.publish(odometry_msg(s, p1, v1))
+    measured.publish(point_msg(s, y1))
+    assert graph.spin_until(lambda: s in node.estimates and s in node.measurements)
+    graph.spin_for(WINDOW)
+    assert len(commands) == 1
+    reference.publish(reference_msg(2 * MS, *ref2))
+    assert graph.spin_until(lambda: len(commands) == 2)
+    assert stamp_ns(commands[1]) == s
+    mid = 0.5 * (ref0 + ref2)
+    held_0, held_2 = copy.deepcopy(expected), copy.deepcopy(expected)
+    u1 = expected.update(p1, v1, y1, *mid)
+    np.testing.assert_allclose(vec3(commands[1].vector), u1, rtol=1e-9, atol=1e-15)
+    for other in (held_0.update(p1, v1, y1, *ref0), held_2.update(p1, v1, y1, *ref2)):
+        assert not np.allclose(other, u1, rtol=1e-6, atol=1e-9)  # interpolation is visible
+
+
+def test_controller_refuses_paper_gains(graph: Graph) -> None:
+    with pytest.raises(common.NodeConfigError, match="LMI 38"):
+        controller_node(graph, PAPER_GAINS)
+
+
+def test_controller_wall_time_stale_reference_gives_zero(graph: Graph) -> None:
+    node = graph.add(
+        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 5.0),))
+    )
+    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
+    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    graph.matched(estimate, measured, reference)
+    ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
+    p, v = ref[0] + 2e-6, np.array([1e-4, 1e-4, 1e-4])
+
+    def step(ref_stamp: int) -> int:
+        now = graph.now_ns()
+        reference.publish(reference_msg(ref_stamp if ref_stamp else now, *ref))
+        measured.publish(point_msg(now, p))
+        assert graph.spin_until(
+            lambda: now in node.measurements and node.reference.newest() is not None
+        )
+        estimate.publish(odometry_msg(now, p, v))
+        count = len(commands)
+        assert graph.spin_until(lambda: len(commands) == count + 1)
+        assert stamp_ns(commands[-1]) == now
+        return now
+
+    step(graph.now_ns() - 1_000 * MS)  # reference_timeout is 0.1 s
+    np.testing.assert_allclose(vec3(commands[-1].vector), np.zeros(3), atol=0.0)
+    assert "reference stale" in node.fault
+    step(0)  # a fresh reference: a real command (gravity feed-forward alone makes it nonzero)
+    assert np.any(np.abs(vec3(commands[-1].vector)) > 1e-3)
+
+
+# ---------------------------------------------------------------------------------------------
+# plant_simulator
+
+
+def plant_node(graph: Graph, *extra: Parameter) -> PlantSimulator:
+    overrides = [
+        Parameter("min_subscribers", Parameter.Type.INTEGER, 0),
+        Parameter("start_delay", Parameter.Type.DOUBLE, 0.0),
+        Parameter("retry_period", Parameter.Type.DOUBLE, 0.05),
+        *extra,
+    ]
+    return PlantSimulator(context=graph.ctx, parameter_overrides=overrides)
+
+
+def test_plant_lockstep_steps_and_retries(graph: Graph, scenario) -> None:
+    truths = graph.inbox(Odometry, common.GROUND_TRUTH)
+    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION)
+    clocks = graph.inbox(Clock, common.CLOCK, common.CLOCK_QOS)
+    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    graph.add(plant_node(graph))
+    graph.matched(applied)
+
+    def clock_at(ns: int) -> bool:
+        return any(common.stamp_to_ns(c.clock) == ns for c in clocks)
+
+    assert graph.spin_until(lambda: clock_at(0) and stamped(truths, 0) and stamped(measurements, 0))
+    truth0, y0 = stamped(truths, 0)[0], stamped(measurements, 0)[0]
+    assert truth0.header.frame_id == common.VESSEL_FRAME
+    assert y0.header.frame_id == common.VESSEL_FRAME
+    np.testing.assert_allclose(vec3(truth0.pose.pose.position), scenario.position0, rtol=1e-12)
+    np.testing.assert_allclose(vec3(truth0.twist.twist.linear), scenario.velocity0, atol=1e-15)
+    noise = vec3(y0.point) - scenario.position0
+    assert np.all(np.abs(noise) <= 10.0 * scenario.noise_std)
+
+    u = np.array([0.03, -0.02, 0.05])
+    applied.publish(vector_msg(0, u))
+    assert graph.spin_until(lambda: clock_at(MS) and stamped(truths, MS))
+    robot = load_robot(CONFIG / "robot.yaml")  # the robot the node simulates
+    expected = MicrorobotPlant(
+        robot.a, robot.b, scenario.dt, position0=scenario.position0, velocity0=scenario.velocity0
+    )
+    w, _ = ScenarioSignals(scenario).window(0, 1)
+    expected.step(u, w[0])
+    truth1 = stamped(truths, MS)[0]
+    np.testing.assert_allclose(vec3(truth1.pose.pose.position), expected.position, rtol=1e-12)
+    np.testing.assert_allclose(vec3(truth1.twist.twist.linear), expected.velocity, rtol=1e-12)
+    assert not np.allclose(expected.velocity, scenario.velocity0)
+
+    # Answers with the wrong stamp do not advance it; with no answer, step 1 is published again.
+    applied.publish(vector_msg(0, u))
+    applied.publish(vector_msg(5 * MS, u))
+    assert graph.spin_until(
+        lambda: len(stamped(truths, MS)) >= 3 and len(stamped(measurements, MS)) >= 3
+    )
+    assert all(stamp_ns(m) <= MS for m in truths)
+    for again in stamped(truths, MS)[1:]:
+        assert vec3(again.pose.pose.position).tolist() == vec3(truth1.pose.pose.position).tolist()
+
+    applied.publish(vector_msg(MS, np.zeros(3)))
+    assert graph.spin_until(lambda: stamped(truths, 2 * MS))
+
+
+def test_plant_lockstep_refuses_sim_time(graph: Graph) -> None:
+    with pytest.raises(common.NodeConfigError, match="use_sim_time"):
+        plant_node(graph, SIM_TIME, Parameter("mode", Parameter.Type.STRING, "lockstep"))
+
+
+# ---------------------------------------------------------------------------------------------
+# exit codes of the processes
+
+
+@pytest.mark.parametrize(
+    ("node", "args", "named"),
+    [
+        ("coil_driver", ["-p", "saturation:=bogus"], "saturation"),
+        ("observer", [], "--params-file"),
+        ("controller", ["--params-file", str(PAPER_GAINS)], "LMI 38"),
+        ("plant_simulator", ["-p", "scenario_file:=/nonexistent.yaml"], "/nonexistent.yaml"),
+        ("coil_driver", ["-p", "command_timeout:=-1.0"], "command_timeout"),
+    ],
+    ids=["bad-saturation", "no-gains", "paper-gains", "no-scenario", "negative-timeout"],
+)
+def test_bad_configuration_exits_2(
+    ros_env: dict[str, str], node: str, args: list[str], named: str
+) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", f"microrobot_control.nodes.{node}", "--ros-args", *args],
+        cwd=REPO,
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == common.EXIT_CONFIG, result.stderr
+    assert "Traceback" not in result.stderr
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith(f"{node}: error:")
+    assert named in lines[0]
