@@ -11,6 +11,7 @@ plant_simulator:
     min_subscribers: 3      # lock-step: observer, controller and recorder on measured_position
     start_delay: 0.5        # [s] wall, after the subscribers matched, for the rest of discovery
     retry_period: 0.25      # [s] wall, lock-step: republish an unanswered step
+    clock_period: 0.01      # [s] sim, lock-step: /clock every 10 steps (0: every step)
     gradient_timeout: 0.005 # [s] real time: an older applied gradient counts as zero
 observer:
   ros__parameters:

@@ -3,7 +3,8 @@
 Publishes ``measured_position`` (noisy, frame ``vessel``), ``ground_truth`` (nav_msgs/Odometry)
 and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
 
-* **lock-step** (``mode: lockstep``): publish ``/clock`` = t_k and the measurement of step k,
+* **lock-step** (``mode: lockstep``): publish ``/clock`` = t_k (every ``clock_period`` of
+  simulated time, 10 ms by default) and the measurement of step k,
   wait for the applied gradient stamped t_k, advance the plant one period with it, repeat. A
   step that gets no answer within ``retry_period`` (wall time) is published again (the other
   nodes answer a repeated stamp idempotently), which also covers the start-up, while discovery
@@ -83,6 +84,17 @@ class PlantSimulator(Node):
             low=0.01,
             high=60.0,
         )
+        clock_period = common.declare_float(
+            self,
+            "clock_period",
+            0.01,
+            "lock-step: publish /clock every this much simulated time [s] (0: every step). "
+            "Every node with use_sim_time wakes for each /clock message; the graph's logic runs "
+            "on message stamps, so 10 ms of clock resolution costs nothing and saves a tenth of "
+            "the traffic",
+            low=0.0,
+            high=1.0,
+        )
         self.gradient_timeout = common.declare_float(
             self,
             "gradient_timeout",
@@ -102,6 +114,7 @@ class PlantSimulator(Node):
             raise common.NodeConfigError(str(exc)) from None
         sc = self.scenario
         self.dt_ns = round(sc.dt * 1e9)
+        self.clock_every = max(1, round(clock_period / sc.dt)) if clock_period > 0 else 1
         self.plant = MicrorobotPlant(
             robot.a, robot.b, sc.dt, position0=sc.position0, velocity0=sc.velocity0
         )
@@ -161,7 +174,7 @@ class PlantSimulator(Node):
     def publish_step(self, stamp_ns: int) -> None:
         _, noise = self._signals()
         stamp = common.ns_to_stamp(stamp_ns)
-        if self.clock_pub is not None:
+        if self.clock_pub is not None and (self.k % self.clock_every == 0 or not self.started):
             self.clock_pub.publish(Clock(clock=stamp))
         p = self.plant.state[:, 0]
         v = self.plant.state[:, 1]
