@@ -13,6 +13,8 @@ NODE_SCRIPTS: list[str] = [
     "observer = microrobot_control.nodes.observer:main",
     "controller = microrobot_control.nodes.controller:main",
     "coil_driver = microrobot_control.nodes.coil_driver:main",
+    "bag_player = microrobot_control.nodes.bag_player:main",
+    "bag_recorder = microrobot_control.nodes.bag_recorder:main",
 ]
 
 CONSOLE_SCRIPTS: list[str] = [

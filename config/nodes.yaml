@@ -37,3 +37,4 @@ bag_player:
     rate: 1.0               # wall mode speed factor
     start_time: 0.0         # [s] the bag's first sample is re-stamped to this time
     linger: 0.5             # [s] wall, after the last sample, before exiting
+    min_subscribers: 2      # hold the first samples until the controller and recorder matched

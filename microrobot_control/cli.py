@@ -1,4 +1,4 @@
-"""``microrobot``: the offline tool (synthesize, verify, simulate).
+"""``microrobot``: the offline tool (synthesize, verify, simulate, report, make-reference-bag).
 
 Expected user errors (bad files, infeasible designs) print one line on stderr and exit 2; a
 design that fails verification exits 1.
@@ -188,6 +188,52 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from .bags import read_session
+    from .report import REQUIRED, analyze, format_report, write_figures
+
+    if args.settle < 0:
+        raise MicrorobotError(f"--settle {args.settle:g} must not be negative")
+    session = read_session(args.bag, require=REQUIRED)
+    report = analyze(session, settle_s=args.settle)
+    print(format_report(report))
+    if args.out:
+        paths = write_figures(report, args.out)
+        print(f"  wrote {len(paths)} figures into {args.out}")
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report.metrics.as_dict(), indent=2) + "\n")
+        print(f"  wrote {path}")
+    return 0
+
+
+def cmd_make_reference_bag(args) -> int:
+    from .bags import synthetic_reference, write_reference_bag
+
+    if not args.duration > 0 or not args.rate > 0:
+        raise MicrorobotError("--duration and --rate must be positive")
+    t_ns, p, v, a = synthetic_reference(duration_s=args.duration, rate_hz=args.rate, seed=args.seed)
+    notes = {
+        "generator": "microrobot_control.bags.synthetic_reference (synthetic, not an operator)",
+        "command": (
+            f"microrobot make-reference-bag --out DIR --duration {args.duration:g} "
+            f"--rate {args.rate:g} --seed {args.seed}"
+        ),
+    }
+    write_reference_bag(args.out, t_ns, p, v, a, custom_data=notes)
+    span = p - p[0]
+    print(
+        f"wrote {args.out}: {len(t_ns)} samples on /reference at {args.rate:g} Hz, "
+        f"{(t_ns[-1] - t_ns[0]) * 1e-9:.3f} s, seed {args.seed}; excursion "
+        + ", ".join(
+            f"{name} {_um(lo)}..{_um(hi)}"
+            for name, lo, hi in zip(AXES, span.min(axis=0), span.max(axis=0), strict=True)
+        )
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="microrobot",
@@ -235,6 +281,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="also run these gains on the same scenario and print them side by side",
     )
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("report", help="metrics and figures of a recorded graph session")
+    p.add_argument("bag", help="rosbag2 directory recorded by bag_recorder")
+    p.add_argument("--out", default=None, help="folder for the PNG figures")
+    p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=1.0,
+        help="errors count from this long after the first ground truth [s] (default 1)",
+    )
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "make-reference-bag", help="write a synthetic smooth 3D reference as a rosbag2 bag"
+    )
+    p.add_argument("--out", required=True, help="bag directory to create (must not exist)")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
+    p.add_argument("--rate", type=float, default=1000.0, help="samples per second (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the trajectory (default 0)")
+    p.set_defaults(func=cmd_make_reference_bag)
     return parser
 
 

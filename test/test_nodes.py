@@ -509,6 +509,7 @@ def plant_node(graph: Graph, *extra: Parameter) -> PlantSimulator:
         Parameter("min_subscribers", Parameter.Type.INTEGER, 0),
         Parameter("start_delay", Parameter.Type.DOUBLE, 0.0),
         Parameter("retry_period", Parameter.Type.DOUBLE, 0.05),
+        Parameter("clock_period", Parameter.Type.DOUBLE, 0.0),  # /clock with every step
         *extra,
     ]
     return PlantSimulator(context=graph.ctx, parameter_overrides=overrides)

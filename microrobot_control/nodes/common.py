@@ -13,6 +13,9 @@ QoS choices (documented in the README):
   A volatile subscriber (a user's tool) is compatible and just gets no history.
 * ``reference``: the same with keep last 2000, since the bag player publishes a look-ahead
   burst.
+* subscriptions to ``measured_position`` and ``reference``, which a lab may feed from its own
+  vision system or planner: reliable and *volatile* (INPUT_QOS, REFERENCE_INPUT_QOS), which any
+  reliable publisher satisfies. A best-effort publisher there is reported as incompatible.
 * ``/clock``: reliable publisher, keep last 10 (rclpy's own time source subscribes best effort,
   which is compatible).
 * ``diagnostics``: reliable, keep last 10.
@@ -85,6 +88,21 @@ REFERENCE_QOS = QoSProfile(
     depth=2000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+#: Subscriptions to inputs that may come from outside the graph (a lab's vision system, its own
+#: reference source): reliable and volatile, which any reliable publisher satisfies, transient
+#: local or not. The graph's own publishers stay transient local.
+INPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+REFERENCE_INPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=2000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
 )
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,

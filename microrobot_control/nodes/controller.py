@@ -157,10 +157,14 @@ class ControllerNode(Node):
             self, Odometry, common.STATE_ESTIMATE, self.on_estimate, common.CHAIN_QOS
         )
         common.make_subscription(
-            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.CHAIN_QOS
+            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.INPUT_QOS
         )
         common.make_subscription(
-            self, MultiDOFJointTrajectory, common.REFERENCE, self.on_reference, common.REFERENCE_QOS
+            self,
+            MultiDOFJointTrajectory,
+            common.REFERENCE,
+            self.on_reference,
+            common.REFERENCE_INPUT_QOS,
         )
         self.reference = ReferenceBuffer(keep_ns=int(1e9))
         self.estimates: dict[int, tuple[np.ndarray, np.ndarray]] = {}

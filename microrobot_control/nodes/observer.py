@@ -87,7 +87,7 @@ class ObserverNode(Node):
             self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
         )
         common.make_subscription(
-            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.CHAIN_QOS
+            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.INPUT_QOS
         )
         common.make_subscription(
             self, Vector3Stamped, common.APPLIED_GRADIENT, self.on_applied, common.CHAIN_QOS

@@ -1,0 +1,79 @@
+"""Shared by the graph benchmarks: make a bag, run scripts/run_graph, read the session back."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import random
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def run_session(duration: float, *extra: str, rate_hz: float = 1000.0) -> tuple[Path, dict]:
+    """Run the graph on a fresh synthetic bag; return the output folder and its metrics."""
+    work = Path(tempfile.mkdtemp(prefix="microrobot-bench-"))
+    t_ns, p, v, a = synthetic_reference(duration_s=duration, rate_hz=rate_hz, seed=3)
+    write_reference_bag(work / "ref", t_ns, p, v, a)
+    env = dict(os.environ)
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(20, 200)))
+    cmd = [
+        str(REPO / "scripts" / "run_graph"),
+        "--bag",
+        str(work / "ref"),
+        "--out",
+        str(work / "out"),
+        *extra,
+    ]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
+        raise SystemExit(f"run_graph failed with status {proc.returncode}")
+    return work / "out", json.loads((work / "out" / "metrics.json").read_text())
+
+
+def chain_timing(out: Path) -> dict[str, float]:
+    """Wall-clock figures of a recorded session, from the recorder's receive times."""
+    s = read_session(out / "bag")
+    meas_stamp, meas_log = s.measured_position.stamp_ns, s.measured_position.log_ns
+    applied = dict(
+        zip(s.applied_gradient.stamp_ns.tolist(), s.applied_gradient.log_ns.tolist(), strict=True)
+    )
+    span = (meas_log[-1] - meas_log[0]) * 1e-9
+    on_time = 0
+    for i in range(len(meas_stamp) - 1):
+        got = applied.get(int(meas_stamp[i]))
+        if got is not None and got <= meas_log[i + 1]:
+            on_time += 1
+    steps = len(meas_stamp)
+    return {
+        "steps": steps,
+        "wall_s": span,
+        "rate_hz": (steps - 1) / span if span > 0 else float("nan"),
+        "on_time_fraction": on_time / max(steps - 1, 1),
+        "missed_steps": (steps - 1) - on_time,
+        "sim_s": float((s.ground_truth.stamp_ns[-1] - s.ground_truth.stamp_ns[0]) * 1e-9),
+    }
+
+
+def emit(numbers: dict, json_path: str | None) -> None:
+    if json_path:
+        Path(json_path).write_text(json.dumps(numbers, indent=2) + "\n")
+    width = max(len(k) for k in numbers)
+    for key, value in numbers.items():
+        shown = f"{value:.4g}" if isinstance(value, float) and np.isfinite(value) else value
+        print(f"{key:<{width}}  {shown}")

@@ -1,0 +1,43 @@
+#!/usr/bin/env python3
+"""Lock-step steps per second through the whole graph (benchmark: prints numbers).
+
+    .venv/bin/python benchmarks/graph_lockstep.py [--duration S] [--executor single|events]
+                                                  [--json FILE]
+
+Runs scripts/run_graph on a synthetic bag and measures, from the recorder's wall-clock receive
+times, how many plant steps per second the graph closed (start-up excluded).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from _graph import chain_timing, emit, machine, run_session
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    parser.add_argument("--executor", default="single", choices=("single", "events"))
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    out, metrics = run_session(args.duration, "--executor", args.executor)
+    timing = chain_timing(out)
+    emit(
+        {
+            "machine": machine(),
+            "executor": args.executor,
+            "steps": timing["steps"],
+            "wall_s": timing["wall_s"],
+            "steps_per_second": timing["rate_hz"],
+            "latency_p50_s": metrics["latency_p50_s"],
+            "latency_p99_s": metrics["latency_p99_s"],
+            "rms_error_m": metrics["rms_error_m"],
+        },
+        args.json,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

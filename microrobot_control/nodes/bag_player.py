@@ -1,0 +1,244 @@
+"""Node ``bag_player``: replays a reference bag into the graph, re-stamped.
+
+Replays ``reference`` (required) and, when the bag has them, ``falcon/pose`` and
+``falcon/buttons``. Every header stamp is shifted by one offset so that the bag's first sample
+lands on ``start_time``; the other fields go out as recorded (each message is deserialised,
+its stamp changed, and published).
+
+* ``mode: sim`` (default, lock-step): the player follows ``/clock`` (its own subscription,
+  reliable, :data:`common.CLOCK_QOS`; it does not use its node clock) and publishes every
+  sample whose re-stamped time is at most the latest clock + ``lookahead``, so the controller
+  always has the sample of the step it is computing. ``lookahead`` must exceed the interval
+  at which the plant publishes ``/clock`` (its ``clock_period``).
+* ``mode: wall``: sample k goes out ``(t_k - t_0) / rate`` seconds (steady clock) after the
+  start, stamped with the node's clock at that moment (``use_sim_time`` as the node is given).
+  The start (in both modes) is immediate, or once ``reference`` has ``min_subscribers``
+  subscribers: a volatile subscription matched late would miss the first samples.
+
+When the last sample is out (and, in sim mode, ``/clock`` has reached its stamp) the player
+waits ``linger`` seconds of wall time and exits with status 0. Diagnostics at 1 Hz: samples
+sent, total, done. A missing bag, no ``reference`` topic, a topic of the wrong type or a bad
+parameter: one line on stderr, exit status 2, nothing published.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from geometry_msgs.msg import PoseStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Joy
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from .. import bags
+from . import common
+
+#: Replayed topics (reference required, the others when the bag has them): contract name ->
+#: (message class, publisher QoS).
+REPLAYED: dict[str, tuple[Any, Any]] = {
+    common.REFERENCE: (MultiDOFJointTrajectory, common.REFERENCE_QOS),
+    common.FALCON_POSE: (PoseStamped, common.CHAIN_QOS),
+    common.FALCON_BUTTONS: (Joy, common.CHAIN_QOS),
+}
+
+
+@dataclass(frozen=True)
+class _Sample:
+    t_ns: int  # re-stamped time
+    topic: str  # contract name
+    data: bytes
+
+
+def load_samples(path: str, start_time_ns: int) -> tuple[list[_Sample], dict[str, int]]:
+    """Read and check the bag; return the re-stamped samples in time order and the count per
+    topic. Raises :class:`~microrobot_control.bags.BagError` (naming the bag) on bad input."""
+    bags.read_reference(path)  # checks: present, type, finite, stamps increasing
+    raw: dict[str, bags.RawTopic] = {}
+    for name in REPLAYED:
+        msgtype = common.TOPIC_TYPES[name]
+        topic = bags.read_raw(path, name, msgtype)
+        if topic is not None and len(topic):
+            raw[name] = topic
+    offset = start_time_ns - min(int(r.stamp_ns.min()) for r in raw.values())
+    samples = [
+        _Sample(int(stamp) + offset, name, data)
+        for name, topic in raw.items()
+        for stamp, data in zip(topic.stamp_ns, topic.data, strict=True)
+    ]
+    order = {name: i for i, name in enumerate(REPLAYED)}
+    samples.sort(key=lambda s: (s.t_ns, order[s.topic]))
+    return samples, {name: len(topic) for name, topic in raw.items()}
+
+
+class BagPlayer(Node):
+    """See the module docstring. ``kwargs`` go to :class:`rclpy.node.Node` (``context``,
+    ``parameter_overrides``, ...)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("bag_player", **kwargs)
+        self.done = False
+        self.exit_status = 0
+        bag = common.declare_str(self, "bag", "", "rosbag2 directory to replay")
+        self.mode = common.declare_str(self, "mode", "sim", "time base", choices=("sim", "wall"))
+        lookahead = common.declare_float(
+            self,
+            "lookahead",
+            0.05,
+            "sim mode: publish samples up to the latest /clock + this [s]",
+            low=0.0,
+            high=3600.0,
+        )
+        self.rate = common.declare_float(
+            self,
+            "rate",
+            1.0,
+            "wall mode: speed factor",
+            low=1e-6,
+            high=1e6,
+        )
+        start_time = common.declare_float(
+            self,
+            "start_time",
+            0.0,
+            "the first sample is re-stamped to this time [s]",
+            low=0.0,
+            high=1e9,
+        )
+        self.linger = common.declare_float(
+            self,
+            "linger",
+            0.5,
+            "wall time to stay up after the last sample [s]",
+            low=0.0,
+            high=3600.0,
+        )
+        self.min_subscribers = common.declare_int(
+            self,
+            "min_subscribers",
+            0,
+            "wall mode: start once reference has this many subscribers",
+            low=0,
+            high=1000,
+        )
+        if not bag:
+            raise common.NodeConfigError("parameter bag is required (-p bag:=DIRECTORY)")
+        self.lookahead_ns = round(lookahead * 1e9)
+        try:
+            self.samples, self.counts = load_samples(bag, round(start_time * 1e9))
+        except bags.BagError as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        self.bag = bag
+
+        self.pubs = {
+            name: common.make_publisher(self, REPLAYED[name][0], name, REPLAYED[name][1])
+            for name in self.counts
+        }
+        self.diag_pub = common.make_publisher(
+            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        )
+        self.next = 0  # index of the next sample to publish
+        self.sent = dict.fromkeys(self.counts, 0)
+        self.clock_ns: int | None = None
+        self.finished_at: float | None = None  # time.monotonic() when the replay ended
+        self.wall_start_ns: int | None = None
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.mode == "sim":
+            common.make_subscription(self, ClockMsg, common.CLOCK, self.on_clock, common.CLOCK_QOS)
+        else:
+            self.create_timer(0.001, self.wall_tick, clock=steady)
+        self.create_timer(0.02, self.check_done, clock=steady)
+        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
+        span = (self.samples[-1].t_ns - self.samples[0].t_ns) * 1e-9
+        burst = sum(1 for x in self.samples if x.t_ns <= self.samples[0].t_ns + self.lookahead_ns)
+        if self.mode == "sim" and burst > common.REFERENCE_QOS.depth:
+            self.get_logger().warning(
+                f"lookahead {lookahead:g} s covers {burst} samples, more than the reference "
+                f"QoS depth {common.REFERENCE_QOS.depth}: a slow subscriber may miss some"
+            )
+        topics = ", ".join(f"{name} ({n})" for name, n in self.counts.items())
+        self.get_logger().info(f"replaying {bag}: {topics}, {span:.3f} s, {self.mode} mode")
+
+    # -- publishing --------------------------------------------------------------------------
+    def _publish(self, sample: _Sample, *, stamp_now: bool) -> None:
+        """Publish one sample, stamped with its re-stamped time or the node clock's now."""
+        msg = deserialize_message(sample.data, REPLAYED[sample.topic][0])
+        if stamp_now:
+            msg.header.stamp = self.get_clock().now().to_msg()
+        else:
+            msg.header.stamp = common.ns_to_stamp(sample.t_ns)
+        self.pubs[sample.topic].publish(msg)
+        self.sent[sample.topic] += 1
+
+    def _end_if_finished(self, clock_ns: int) -> None:
+        if self.next == len(self.samples) and self.finished_at is None:
+            if clock_ns >= self.samples[-1].t_ns:
+                self.finished_at = time.monotonic()
+
+    def on_clock(self, msg: ClockMsg) -> None:
+        stamp = common.stamp_to_ns(msg.clock)
+        self.clock_ns = stamp if self.clock_ns is None else max(self.clock_ns, stamp)
+        if self.next == 0 and (
+            self.pubs[common.REFERENCE].get_subscription_count() < self.min_subscribers
+        ):
+            return  # hold the first samples until the subscribers matched (the plant retries)
+        horizon = self.clock_ns + self.lookahead_ns
+        while self.next < len(self.samples) and self.samples[self.next].t_ns <= horizon:
+            self._publish(self.samples[self.next], stamp_now=False)
+            self.next += 1
+        self._end_if_finished(self.clock_ns)
+
+    def wall_tick(self) -> None:
+        if self.wall_start_ns is None:
+            if self.pubs[common.REFERENCE].get_subscription_count() < self.min_subscribers:
+                return
+            self.wall_start_ns = time.monotonic_ns()
+        elapsed = (time.monotonic_ns() - self.wall_start_ns) * self.rate
+        due = self.samples[0].t_ns + elapsed
+        while self.next < len(self.samples) and self.samples[self.next].t_ns <= due:
+            self._publish(self.samples[self.next], stamp_now=True)
+            self.next += 1
+        self._end_if_finished(self.samples[-1].t_ns)
+
+    def check_done(self) -> None:
+        if self.finished_at is not None and time.monotonic() - self.finished_at >= self.linger:
+            self.done = True
+
+    # -- diagnostics -------------------------------------------------------------------------
+    def publish_diagnostics(self) -> None:
+        finished = self.finished_at is not None
+        if finished:
+            message = "replay finished"
+        elif self.mode == "sim" and self.clock_ns is None:
+            message = "waiting for /clock"
+        elif self.mode == "wall" and self.wall_start_ns is None:
+            message = "waiting for subscribers"
+        else:
+            message = "replaying"
+        values: dict[str, object] = {
+            "bag": self.bag,
+            "mode": self.mode,
+            "samples_sent": self.next,
+            "samples_total": len(self.samples),
+            "done": finished,
+        }
+        values.update({f"sent_{name}": n for name, n in self.sent.items()})
+        if self.clock_ns is not None:
+            values["clock_s"] = self.clock_ns * 1e-9
+        self.diag_pub.publish(common.diagnostics_message(self, common.OK, message, values))
+
+    def on_shutdown(self) -> None:
+        self.publish_diagnostics()
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run(BagPlayer, "bag_player", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,268 @@
+"""Node ``bag_recorder``: records graph topics into a rosbag2 bag (MCAP), bytes untouched.
+
+Subscribes to each topic of ``topics`` (default: every topic of :data:`common.TOPIC_TYPES`)
+with ``raw=True`` and writes the CDR bytes as they arrived, so the bag holds exactly what was
+on the wire. QoS: ``reference`` :data:`common.REFERENCE_QOS`, ``/clock``
+:data:`common.CLOCK_QOS`, ``diagnostics`` :data:`common.DIAGNOSTICS_QOS`, the others
+:data:`common.CHAIN_QOS`, each with its history deepened to :data:`RECORD_DEPTH` so that a
+recorder that falls behind does not drop samples. A topic goes into the bag with its message
+definition and type hash and with the QoS profiles its publishers offered, as the graph tells
+them at its first message (reliability and durability; discovery does not carry history and
+depth, which are then stored as unknown and 0, as ``ros2 bag record`` does), or the profile
+of the design above for a topic that never had a message.
+
+Log time = wall-clock receive time. In lock-step the simulated clock stands still while a
+step travels plant -> observer -> controller -> coil driver, so sim-time stamps cannot tell
+how long that took; the wall-clock time at which each message reached the recorder can, and
+``microrobot report`` takes the measurement-to-actuation latency from it (log time of
+``applied_gradient`` minus log time of ``measured_position`` of the same stamp). The time
+used is the middleware's receive timestamp (``received_timestamp`` of the message info: the
+system clock when DDS received the sample, as ``ros2 bag record`` uses since Jazzy), which
+does not include the time the sample then waited for this Python callback; when the RMW does
+not give one, or under ``MICROROBOT_EXECUTOR=events`` (rclpy's EventsExecutor fails on
+callbacks that take the message info), it is ``time.time_ns()`` in the callback.
+
+The MCAP chunks are zstd-compressed (a recorded session shrinks about sevenfold, for some
+2 ms of CPU per MB; every MCAP reader, rosbag2's included, reads them). ``out`` must not
+exist. On SIGINT/SIGTERM the bag is closed cleanly (``metadata.yaml`` and the MCAP summary
+written) before the process exits.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rclpy.exceptions import InvalidHandle, ParameterException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+
+from .. import bags
+from . import common
+
+QOS_BY_TOPIC: dict[str, QoSProfile] = {
+    common.REFERENCE: common.REFERENCE_QOS,
+    common.CLOCK: common.CLOCK_QOS,
+    common.DIAGNOSTICS: common.DIAGNOSTICS_QOS,
+}
+
+#: History depth of the recorder's subscriptions. The graph does not wait for the recorder,
+#: so a lock-step run can outpace it for a while; DDS keeps (and acknowledges) what arrives
+#: in this history until the callback takes it. Depth does not enter QoS compatibility.
+RECORD_DEPTH = 10_000
+
+
+#: Most rounds over the subscriptions one callback drains (see :meth:`BagRecorder._drain`).
+DRAIN_LIMIT = 200
+
+
+def recording_qos(name: str) -> QoSProfile:
+    """The topic's profile of :mod:`common`, history deepened, durability volatile.
+
+    A volatile subscription is compatible with every reliable publisher, transient local or
+    not (a lab's own tools publish volatile); the recorder starts before the graph, so it needs
+    no history.
+    """
+    base = QOS_BY_TOPIC.get(name, common.CHAIN_QOS)
+    return QoSProfile(
+        history=base.history,
+        depth=max(base.depth, RECORD_DEPTH),
+        reliability=base.reliability,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def message_class(msgtype: str) -> Any:
+    """``geometry_msgs/msg/PointStamped`` -> the class ``geometry_msgs.msg.PointStamped``."""
+    package, kind, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{package}.{kind}"), name)
+    except (ImportError, AttributeError):
+        raise common.NodeConfigError(f"message type {msgtype} is not installed") from None
+
+
+def _duration(d: Any) -> QosTime:
+    ns = int(d.nanoseconds)
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def to_bag_qos(profile: QoSProfile) -> Qos:
+    """An rclpy QoS profile as rosbags stores it in metadata.yaml."""
+    return Qos(
+        QosHistory(int(profile.history)),
+        int(profile.depth),
+        QosReliability(int(profile.reliability)),
+        QosDurability(int(profile.durability)),
+        _duration(profile.deadline),
+        _duration(profile.lifespan),
+        QosLiveliness(int(profile.liveliness)),
+        _duration(profile.liveliness_lease_duration),
+        bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def _contract_name(topic: str) -> str | None:
+    """The key of common.TOPIC_TYPES that ``topic`` names (with or without a leading /)."""
+    for name in common.TOPIC_TYPES:
+        if name.lstrip("/") == topic.lstrip("/"):
+            return name
+    return None
+
+
+class BagRecorder(Node):
+    """See the module docstring. ``kwargs`` go to :class:`rclpy.node.Node`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("bag_recorder", **kwargs)
+        self.done = False
+        self.exit_status = 0
+        self.writer: bags.RawBagWriter | None = None
+        try:
+            out = common.declare_str(self, "out", "", "bag directory to create (must not exist)")
+            topics = self.declare_parameter(
+                "topics",
+                list(common.TOPIC_TYPES),
+                common.ParameterDescriptor(description="topics to record (names of the design)"),
+            ).value
+        except ParameterException as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        if not out:
+            raise common.NodeConfigError("parameter out is required (-p out:=DIRECTORY)")
+        if Path(out).exists():
+            raise common.NodeConfigError(f"{out} exists already; not overwriting it")
+        if (
+            not isinstance(topics, list)
+            or not topics
+            or not all(isinstance(t, str) for t in topics)
+        ):
+            raise common.NodeConfigError(f"parameter topics = {topics!r} must be a list of names")
+        names: list[str] = []
+        for topic in topics:
+            name = _contract_name(topic)
+            if name is None:
+                known = ", ".join(common.TOPIC_TYPES)
+                raise common.NodeConfigError(f"topic {topic!r} is not one of: {known}")
+            if name not in names:
+                names.append(name)
+        classes = {name: message_class(common.TOPIC_TYPES[name]) for name in names}
+        self.with_info = os.environ.get("MICROROBOT_EXECUTOR", "single") != "events"
+        try:
+            self.writer = bags.RawBagWriter(
+                out,
+                compress=True,
+                custom_data={
+                    "recorder": "microrobot_control bag_recorder",
+                    "log_time": "wall-clock receive time (system clock, ns since the epoch)",
+                },
+            )
+        except bags.BagError as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        self.out = out
+        self.counts: dict[str, int] = {}
+        self.subs: dict[str, Any] = {}
+        self.resolved: dict[str, str] = {}  # contract name -> topic name in the bag
+        for name in names:
+            qos = recording_qos(name)
+            if self.with_info:
+                callback = functools.partial(self.on_message, name)
+            else:
+                callback = functools.partial(self.on_message_no_info, name)
+            sub = common.make_subscription(self, classes[name], name, callback, qos, raw=True)
+            self.subs[name] = sub
+            self.resolved[name] = sub.topic_name
+            self.counts[sub.topic_name] = 0
+        self.get_logger().info(f"recording {len(names)} topics into {out}")
+
+    # -- recording ---------------------------------------------------------------------------
+    def on_message(self, name: str, data: bytes, info: dict[str, Any] | None) -> None:
+        self._record(name, data, info)
+        self._drain()
+
+    def _record(self, name: str, data: bytes, info: dict[str, Any] | None) -> None:
+        received = info.get("received_timestamp") if info else None
+        self._write(name, data, int(received) if received else time.time_ns())
+
+    def _drain(self) -> None:
+        """Take whatever else waits on any subscription, up to :data:`DRAIN_LIMIT` rounds.
+
+        A trip through rclpy's executor per message is most of a recorder's cost (about half
+        its CPU time on this project's machine); taking the queued messages here, as the
+        executor itself does, halves it. The executor then finds those gone and skips them.
+        """
+        for _ in range(DRAIN_LIMIT):
+            took = False
+            for name, sub in self.subs.items():
+                try:
+                    with sub.handle:
+                        got = sub.handle.take_message(sub.msg_type, True)
+                except InvalidHandle:
+                    return
+                if got is not None:
+                    self._record(name, got[0], got[1])
+                    took = True
+            if not took:
+                return
+
+    def on_message_no_info(self, name: str, data: bytes) -> None:
+        self._write(name, data, time.time_ns())
+
+    def _write(self, name: str, data: bytes, log_ns: int) -> None:
+        if self.writer is None:
+            return
+        topic = self.resolved[name]
+        if not self.writer.has_topic(topic):
+            self._add_topic(name, topic, from_graph=True)
+        self.writer.write(topic, log_ns, data)
+        self.counts[topic] += 1
+
+    def _add_topic(self, name: str, topic: str, *, from_graph: bool) -> None:
+        profiles: list[Qos] = []
+        if from_graph:
+            profiles = [
+                to_bag_qos(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)
+            ]
+        if not profiles:
+            profiles = [to_bag_qos(QOS_BY_TOPIC.get(name, common.CHAIN_QOS))]
+        self.writer.add_topic(topic, common.TOPIC_TYPES[name], offered_qos=profiles)
+
+    # -- end -----------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Close the bag (idempotent): topics that never had a message are listed with 0."""
+        writer = self.writer
+        if writer is None:
+            return
+        for name, topic in self.resolved.items():
+            if not writer.has_topic(topic):
+                self._add_topic(name, topic, from_graph=False)
+        self.writer = None
+        writer.close()
+        total = sum(self.counts.values())
+        self.get_logger().info(f"closed {self.out}: {total} messages")
+
+    def on_shutdown(self) -> None:
+        self.close()
+
+    def destroy_node(self) -> None:
+        self.close()  # also when on_shutdown was not called (the context went away first)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run(BagRecorder, "bag_recorder", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""The whole graph through scripts/run_graph: real processes, real DDS on localhost.
+
+Each run gets a fresh ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. The reference
+bag is generated here (not one of the bundled bags), so the graph is shown to track a session
+it was not tuned on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
+from microrobot_control.config import CONFIG_DIR, load_robot
+
+REPO = Path(__file__).resolve().parent.parent
+RUN_GRAPH = REPO / "scripts" / "run_graph"
+U_MAX = load_robot(CONFIG_DIR / "robot.yaml").u_max
+
+pytestmark = pytest.mark.graph
+
+_used_domains: set[int] = set()
+
+
+def graph_env() -> dict[str, str]:
+    """The environment of one graph: localhost discovery, a domain no other graph here used."""
+    domain = random.choice([d for d in range(20, 200) if d not in _used_domains])
+    _used_domains.add(domain)
+    env = dict(os.environ)
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
+    return env
+
+
+def run_graph(*args: str | Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [str(RUN_GRAPH), *map(str, args)],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def foreign_bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("bags") / "foreign_3s"
+    t_ns, p, v, a = synthetic_reference(duration_s=3.0, rate_hz=1000.0, seed=11)
+    write_reference_bag(path, t_ns, p, v, a)
+    return path
+
+
+@pytest.fixture(scope="module")
+def lockstep_runs(foreign_bag, tmp_path_factory):
+    out = tmp_path_factory.mktemp("graph")
+    runs = {}
+    for name, seed in (("a", 7), ("b", 7), ("c", 8)):
+        proc = run_graph("--bag", foreign_bag, "--out", out / name, "--seed", str(seed))
+        runs[name] = (proc, out / name)
+    return runs
+
+
+def test_lockstep_session_completes_cleanly(lockstep_runs):
+    for proc, _ in lockstep_runs.values():
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        assert "every node exited cleanly" in proc.stdout
+        assert "Traceback" not in proc.stderr
+
+
+def test_lockstep_graph_tracks_the_bag(lockstep_runs, foreign_bag):
+    _, out = lockstep_runs["a"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["steps"] >= 3000
+    assert metrics["rms_error_m"] < 20e-6
+    assert metrics["max_error_m"] < 60e-6
+    assert metrics["peak_gradient_Tpm"] <= U_MAX * (1 + 1e-12)
+    session = read_session(out / "bag")
+    assert np.all(np.abs(session.applied_gradient["vector"]) <= U_MAX * (1 + 1e-12))
+    # one ground-truth sample per step, stamped on the 1 kHz grid, none missing (a step the
+    # plant published again while waiting for its answer appears twice, with the same stamp)
+    stamps = session.ground_truth.stamp_ns
+    assert np.all(np.diff(stamps) >= 0)
+    assert np.all(np.diff(np.unique(stamps)) == 1_000_000)
+    # every measurement was answered by an applied gradient with its stamp
+    answered = np.isin(session.measured_position.stamp_ns, session.applied_gradient.stamp_ns)
+    assert answered[:-1].all()
+    figures = list(out.glob("*.png"))
+    assert len(figures) >= 6 and all(f.stat().st_size > 0 for f in figures)
+
+
+def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
+    truths = {}
+    for name, (_, out) in lockstep_runs.items():
+        truth = read_session(out / "bag").ground_truth
+        truths[name] = (truth.stamp_ns, truth["position"])
+    n = min(len(truths["a"][0]), len(truths["b"][0]))
+    assert n >= 3000
+    np.testing.assert_array_equal(truths["a"][0][:n], truths["b"][0][:n])
+    np.testing.assert_array_equal(truths["a"][1][:n], truths["b"][1][:n])
+    m = min(n, len(truths["c"][0]))
+    assert not np.array_equal(truths["a"][1][:m], truths["c"][1][:m])
+
+
+def test_realtime_session_completes_and_tracks(foreign_bag, tmp_path):
+    proc = run_graph("--bag", foreign_bag, "--out", tmp_path / "rt", "--realtime")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
+    # wall-time scheduling on a shared machine: looser than lock-step, still a working loop
+    assert metrics["rms_error_m"] < 200e-6
+    assert np.isfinite(metrics["latency_p50_s"]) and metrics["latency_p50_s"] > 0.0
+
+
+def test_bad_bags_are_one_line_errors(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for bag in (tmp_path / "missing", empty):
+        proc = run_graph("--bag", bag, "--out", tmp_path / "out", timeout=120)
+        assert proc.returncode == 2
+        assert "Traceback" not in proc.stderr
+        assert str(bag) in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
