@@ -60,8 +60,11 @@ def foreign_bag(tmp_path_factory) -> Path:
 def lockstep_runs(foreign_bag, tmp_path_factory):
     out = tmp_path_factory.mktemp("graph")
     runs = {}
-    for name, seed in (("a", 7), ("b", 7), ("c", 8)):
-        proc = run_graph("--bag", foreign_bag, "--out", out / name, "--seed", str(seed))
+    # run c also exercises the SingleThreadedExecutor (a and b: the default EventsExecutor)
+    for name, seed, executor in (("a", 7, "events"), ("b", 7, "events"), ("c", 8, "single")):
+        proc = run_graph(
+            "--bag", foreign_bag, "--out", out / name, "--seed", str(seed), "--executor", executor
+        )
         runs[name] = (proc, out / name)
     return runs
 
@@ -87,9 +90,11 @@ def test_lockstep_graph_tracks_the_bag(lockstep_runs, foreign_bag):
     stamps = session.ground_truth.stamp_ns
     assert np.all(np.diff(stamps) >= 0)
     assert np.all(np.diff(np.unique(stamps)) == 1_000_000)
-    # every measurement was answered by an applied gradient with its stamp
-    answered = np.isin(session.measured_position.stamp_ns, session.applied_gradient.stamp_ns)
-    assert answered[:-1].all()
+    # every measurement was answered by an applied gradient with its stamp, but the last: the
+    # bag has no reference after it, so the plant waits on it until run_graph stops the graph
+    measured = np.unique(session.measured_position.stamp_ns)
+    answered = np.isin(measured, session.applied_gradient.stamp_ns)
+    assert answered[:-1].all() and len(measured) >= 3000
     figures = list(out.glob("*.png"))
     assert len(figures) >= 6 and all(f.stat().st_size > 0 for f in figures)
 
@@ -98,7 +103,9 @@ def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
     truths = {}
     for name, (_, out) in lockstep_runs.items():
         truth = read_session(out / "bag").ground_truth
-        truths[name] = (truth.stamp_ns, truth["position"])
+        # a step published again while discovery completes is recorded twice: keep one
+        stamps, first = np.unique(truth.stamp_ns, return_index=True)
+        truths[name] = (stamps, truth["position"][first])
     n = min(len(truths["a"][0]), len(truths["b"][0]))
     assert n >= 3000
     np.testing.assert_array_equal(truths["a"][0][:n], truths["b"][0][:n])
