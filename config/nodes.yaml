@@ -12,24 +12,24 @@ plant_simulator:
     start_delay: 0.5        # [s] wall, after the subscribers matched, for the rest of discovery
     retry_period: 0.25      # [s] wall, lock-step: republish an unanswered step
     clock_period: 0.01      # [s] sim, lock-step: /clock every 10 steps (0: every step)
-    gradient_timeout: 0.005 # [s] real time: an older applied gradient counts as zero
+    gradient_timeout: 0.02  # [s] real time: an older applied gradient counts as zero
 observer:
   ros__parameters:
     scenario_file: ""       # gravity (the known part of w) and the initial estimate (Table 2)
     initialize_from_measurement: false
-    applied_gradient_timeout: 0.01   # [s] wall time
+    applied_gradient_timeout: 0.02   # [s] wall time
 controller:
   ros__parameters:
     scenario_file: ""       # gravity, fed forward when the gains say feed_gravity
     integrate_measurement: true
-    input_timeout: 0.01     # [s] wall time
+    input_timeout: 0.02     # [s] wall time
     reference_timeout: 0.1  # [s] wall time
 coil_driver:
   ros__parameters:
     robot_file: ""          # u_max = F_max / (V M) of this robot when u_max is 0
     u_max: 0.0              # [T/m]
     saturation: clip        # clip (per axis, as in the paper) | scale (keeps the direction)
-    command_timeout: 0.01   # [s]
+    command_timeout: 0.02   # [s] (p99 measurement-to-actuation latency here: about 8 ms)
     future_tolerance: 0.05  # [s]
 bag_player:
   ros__parameters:

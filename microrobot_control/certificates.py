@@ -173,12 +173,14 @@ def controller_checks(axis: str, ax: AxisGains, a: float, lambda_scale: float = 
     return checks
 
 
-def sampled_loop_matrix(ax: AxisGains, a: float, dt: float) -> np.ndarray:
+def sampled_loop_matrix(ax: AxisGains, a: float, dt: float, *, delay: int = 0) -> np.ndarray:
     """Linear map of one axis of the implemented discrete loop (reference and w at zero).
 
-    State ``[p, v, p_hat(k-1), v_hat(k-1), u_bar(k-1), integral]``: the plant held over each
-    period, the exactly discretised observer fed the current measurement, the integral of the
-    measured error, and ``u_bar = -K [p_hat, v_hat, integral]``.
+    State ``[p, v, p_hat(k-1), v_hat(k-1), integral, u_bar(k-1), ..., u_bar(k-1-delay)]``: the
+    plant held over each period, the sampled observer fed the current measurement and told the
+    gradient that acted, the integral of the measured error, ``u_bar = -K [p_hat, v_hat,
+    integral]``. With ``delay`` d > 0 the gradient computed at step k acts from step k + d
+    (measurement-to-actuation latency of d periods).
     """
     from .observer import observer_matrices
 
@@ -187,16 +189,36 @@ def sampled_loop_matrix(ax: AxisGains, a: float, dt: float) -> np.ndarray:
     Phi, Gu, Gy = observer_matrices(a, ax.L, dt)
     Kp = ax.K[:2].reshape(1, 2)
     Ki = float(ax.K[2])
-    n = 6
+    n = 6 + delay
+    acting_prev = 5 + delay  # the gradient that acted over the last period
     M = np.zeros((n, n))
-    # x_hat(k) = Phi x_hat(k-1) + Gu u(k-1) + Gy C x(k)
-    Xh = np.hstack([Gy @ C, Phi, Gu, np.zeros((2, 1))])
-    U = -Kp @ Xh - Ki * np.eye(1, n, 5)
-    M[0:2] = np.hstack([Ad, np.zeros((2, 4))]) + Bd @ U
+    # x_hat(k) = Phi x_hat(k-1) + Gu u_acting(k-1) + Gy C x(k)
+    Xh = np.zeros((2, n))
+    Xh[:, 0:2] = Gy @ C
+    Xh[:, 2:4] = Phi
+    Xh[:, acting_prev : acting_prev + 1] += Gu
+    U = -Kp @ Xh
+    U[0, 4] -= Ki
+    if delay == 0:
+        M[0:2] = np.hstack([Ad, np.zeros((2, n - 2))]) + Bd @ U
+    else:
+        M[0:2, 0:2] = Ad
+        M[0:2, 4 + delay : 5 + delay] = Bd  # computed d - 1 steps ago, acts now
     M[2:4] = Xh
-    M[4:5] = U
-    M[5:6] = np.eye(1, n, 5) + dt * np.hstack([C, np.zeros((1, 4))])
+    M[4, 4] = 1.0
+    M[4, 0] = dt
+    M[5:6] = U
+    for j in range(1, 1 + delay):
+        M[5 + j, 4 + j] = 1.0
     return M
+
+
+def delay_margin(ax: AxisGains, a: float, dt: float, *, longest: int = 100) -> int:
+    """Largest measurement-to-actuation delay, in whole periods, the sampled loop survives."""
+    for d in range(longest + 1):
+        if np.abs(np.linalg.eigvals(sampled_loop_matrix(ax, a, dt, delay=d))).max() >= 1.0:
+            return d - 1
+    return longest
 
 
 def _zoh(A, B, dt):

@@ -106,6 +106,15 @@ def cmd_verify(args) -> int:
         "controller": "controller certificate (Theorem 2, LMIs 51-52)",
         "loop": "sampled closed loop",
     }
+    if groups.get("loop"):
+        from .certificates import delay_margin
+
+        margins = [delay_margin(ax, gains.a, gains.sample_period) for ax in gains.axes]
+        shown = ", ".join(
+            f"{name} {m * gains.sample_period * 1e3:g} ms"
+            for name, m in zip(AXES, margins, strict=True)
+        )
+        print(f"delay margin of the sampled loop (latency it stays stable with): {shown}")
     for group, ok in groups.items():
         failing = sorted({c.axis for c in checks if c.group == group and not c.ok})
         print(f"{names[group]}: {'holds' if ok else 'FAILS on ' + ', '.join(failing)}")

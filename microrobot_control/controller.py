@@ -86,8 +86,14 @@ class TrackingController:
         p_d: np.ndarray,
         v_d: np.ndarray,
         a_d: np.ndarray,
+        *,
+        dt: float | None = None,
     ) -> np.ndarray:
-        """Gradient command [T/m] for this period (within ``u_max``); advances the integral."""
+        """Gradient command [T/m] for this period (within ``u_max``); advances the integral.
+
+        ``dt`` [s] overrides the sample period for the integral (wall-time mode, where the
+        time since the last update can be several periods).
+        """
 
         def vec(x):
             return np.asarray(x, dtype=float).reshape(3)

@@ -76,6 +76,14 @@ class LuenbergerObserver:
         if L.shape != (3, 2) or not np.all(np.isfinite(L)):
             raise ValueError(f"L must be a finite (3, 2) array, got shape {L.shape}")
         mats = [observer_matrices(a, L[i], dt) for i in range(3)]
+        A, B, _ = plant_model(a)
+        Ad, Bd = zoh(A, B, dt)
+        # Prediction without a measurement (a period whose measurement never came): the same
+        # kernel with the plant's own matrices and no correction.
+        self._ad = np.stack([Ad] * 3)
+        self._bd = np.stack([Bd[:, 0]] * 3)
+        self._no_gain = np.zeros((3, 2))
+        self._no_y = np.zeros(3)
         self.phi = np.stack([m[0] for m in mats])
         self.gu = np.stack([m[1][:, 0] for m in mats])
         self.gy = np.stack([m[2][:, 0] for m in mats])
@@ -107,6 +115,10 @@ class LuenbergerObserver:
         y = np.asarray(measured_position, dtype=float).reshape(3)
         observer_step(self.phi, self.gu, self.gy, self.state, self.acc, y)
         return self.position, self.velocity
+
+    def predict(self) -> None:
+        """Advance one period without a measurement (open loop on the model)."""
+        observer_step(self._ad, self._bd, self._no_gain, self.state, self.acc, self._no_y)
 
     def apply(self, applied_gradient: np.ndarray) -> None:
         """Record the gradient [T/m] that acts from now until the next measurement."""

@@ -20,3 +20,23 @@ def test_bundled_gains_are_the_default_design(default_gains):
     np.testing.assert_allclose(bundled.L, default_gains.L, rtol=1e-5)
     assert bundled.u_max == default_gains.u_max
     assert bundled.feed_gravity == default_gains.feed_gravity
+
+
+def test_delay_margins():
+    from microrobot_control.certificates import delay_margin, sampled_loop_matrix
+
+    default = read_gains(CONFIG_DIR / "gains.yaml")
+    realtime = read_gains(CONFIG_DIR / "gains_realtime.yaml")
+    assert summarize(verify_gains(realtime)) == {"observer": True, "controller": True, "loop": True}
+    for gains in (default, realtime):
+        ax, dt = gains.axes[0], gains.sample_period
+        d = delay_margin(ax, gains.a, dt)
+        assert np.abs(np.linalg.eigvals(sampled_loop_matrix(ax, gains.a, dt, delay=d))).max() < 1
+        assert (
+            np.abs(np.linalg.eigvals(sampled_loop_matrix(ax, gains.a, dt, delay=d + 1))).max() >= 1
+        )
+    # the real-time design tolerates more latency than the default one
+    assert (
+        delay_margin(realtime.axes[0], realtime.a, 1e-3)
+        > delay_margin(default.axes[0], default.a, 1e-3) + 2
+    )

@@ -119,7 +119,7 @@ def test_realtime_session_completes_and_tracks(foreign_bag, tmp_path):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
     # wall-time scheduling on a shared machine: looser than lock-step, still a working loop
-    assert metrics["rms_error_m"] < 200e-6
+    assert metrics["rms_error_m"] < 200e-6, metrics
     assert np.isfinite(metrics["latency_p50_s"]) and metrics["latency_p50_s"] > 0.0
 
 

@@ -82,7 +82,11 @@ class CoilDriver(Node):
             self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
         )
         common.make_subscription(
-            self, Vector3Stamped, common.GRADIENT_COMMAND, self.on_command, common.CHAIN_QOS
+            self,
+            Vector3Stamped,
+            common.GRADIENT_COMMAND,
+            self.on_command,
+            common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
         )
         self.count = {"applied": 0, "saturated": 0, "refused": 0, "watchdog_zeros": 0}
         self.fault = ""

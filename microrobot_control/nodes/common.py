@@ -13,6 +13,8 @@ QoS choices (documented in the README):
   A volatile subscriber (a user's tool) is compatible and just gets no history.
 * ``reference``: the same with keep last 2000, since the bag player publishes a look-ahead
   burst.
+* on wall time (real-time mode) the chain's subscriptions keep only the newest sample
+  (LATEST_QOS, depth 1): a node that falls behind skips ahead instead of adding latency.
 * subscriptions to ``measured_position`` and ``reference``, which a lab may feed from its own
   vision system or planner: reliable and *volatile* (INPUT_QOS, REFERENCE_INPUT_QOS), which any
   reliable publisher satisfies. A best-effort publisher there is reported as incompatible.
@@ -101,6 +103,15 @@ INPUT_QOS = QoSProfile(
 REFERENCE_INPUT_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=2000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: Wall-time (real-time) subscriptions of the chain: only the newest sample matters. A node
+#: that falls behind skips to the latest instead of working through a backlog (which only adds
+#: latency); compatible with every reliable publisher.
+LATEST_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

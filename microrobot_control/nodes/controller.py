@@ -154,10 +154,18 @@ class ControllerNode(Node):
             self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
         )
         common.make_subscription(
-            self, Odometry, common.STATE_ESTIMATE, self.on_estimate, common.CHAIN_QOS
+            self,
+            Odometry,
+            common.STATE_ESTIMATE,
+            self.on_estimate,
+            common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
         )
         common.make_subscription(
-            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.INPUT_QOS
+            self,
+            PointStamped,
+            common.MEASURED_POSITION,
+            self.on_measurement,
+            common.INPUT_QOS if self.lockstep else common.LATEST_QOS,
         )
         common.make_subscription(
             self,
@@ -179,6 +187,7 @@ class ControllerNode(Node):
             "duplicates": 0,
         }
         self.fault = ""
+        self.hold: np.ndarray | None = None
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"controller ready ({'lock-step, sim time' if self.lockstep else 'wall time'}), "
@@ -259,10 +268,17 @@ class ControllerNode(Node):
                 y = self.measurements[m_stamp]
             self.measurements = {m_stamp: self.measurements[m_stamp]}
         newest = self.reference.newest()
+        if y is not None and newest is None:
+            # Engaged before the reference source: hold the robot where it was first seen
+            # (at rest) rather than let it fall; a stream that stops is another matter (below).
+            if self.hold is None:
+                self.hold = np.zeros((3, 3))
+                self.hold[0] = y
+                self.get_logger().warning("no reference yet: holding the first measured position")
         if y is None:
             fault = "no fresh measurement"
         elif newest is None:
-            fault = "no reference yet"
+            pass
         elif stamp - newest > self.reference_timeout * 1e9:
             fault = f"reference stale by {(stamp - newest) * 1e-9:.3f} s"
         now = self.get_clock().now().nanoseconds
@@ -271,16 +287,20 @@ class ControllerNode(Node):
         if fault:
             self.zero(stamp, fault)
             return
-        self.command(stamp, p_hat, v_hat, y, self.reference.at(stamp))
+        dt = None
+        if self.last_stamp is not None:
+            dt = min(max((stamp - self.last_stamp) * 1e-9, self.dt), 10 * self.dt)
+        ref = self.hold if newest is None else self.reference.at(stamp)
+        self.command(stamp, p_hat, v_hat, y, ref, dt=dt)
 
-    def command(self, stamp, p_hat, v_hat, y, ref) -> None:
+    def command(self, stamp, p_hat, v_hat, y, ref, *, dt: float | None = None) -> None:
         if not (
             np.all(np.isfinite(p_hat)) and np.all(np.isfinite(v_hat)) and np.all(np.isfinite(y))
         ):
             self.count["refused_inputs"] += 1
             self.zero(stamp, "non-finite estimate or measurement")
             return
-        u = self.controller.update(p_hat, v_hat, y, ref[0], ref[1], ref[2])
+        u = self.controller.update(p_hat, v_hat, y, ref[0], ref[1], ref[2], dt=dt)
         if self.controller.saturated.any():
             self.count["saturated"] += 1
         self.fault = ""

@@ -87,10 +87,18 @@ class ObserverNode(Node):
             self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
         )
         common.make_subscription(
-            self, PointStamped, common.MEASURED_POSITION, self.on_measurement, common.INPUT_QOS
+            self,
+            PointStamped,
+            common.MEASURED_POSITION,
+            self.on_measurement,
+            common.INPUT_QOS if self.lockstep else common.LATEST_QOS,
         )
         common.make_subscription(
-            self, Vector3Stamped, common.APPLIED_GRADIENT, self.on_applied, common.CHAIN_QOS
+            self,
+            Vector3Stamped,
+            common.APPLIED_GRADIENT,
+            self.on_applied,
+            common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
         )
         self.pending: dict[int, np.ndarray] = {}
         self.applied: dict[int, np.ndarray] = {}
@@ -102,6 +110,7 @@ class ObserverNode(Node):
             "refused_measurements": 0,
             "refused_gradients": 0,
             "duplicates": 0,
+            "skipped_measurements": 0,
         }
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
@@ -164,6 +173,12 @@ class ObserverNode(Node):
     def estimate(self, stamp: int, y: np.ndarray) -> None:
         if self.last_stamp is None and self.from_first and not self.lockstep:
             self.observer.reset(y)
+        if not self.lockstep and self.last_stamp is not None:
+            # Wall time: measurements that never came (skipped to the newest) still took time.
+            missed = min(round((stamp - self.last_stamp) / self.dt_ns) - 1, 1000)
+            for _ in range(max(missed, 0)):
+                self.observer.predict()
+            self.count["skipped_measurements"] += max(missed, 0)
         p, v = self.observer.update(y)
         msg = Odometry()
         msg.header.stamp = common.ns_to_stamp(stamp)

@@ -138,13 +138,18 @@ class PlantSimulator(Node):
             else None
         )
         common.make_subscription(
-            self, Vector3Stamped, common.APPLIED_GRADIENT, self.on_applied, common.CHAIN_QOS
+            self,
+            Vector3Stamped,
+            common.APPLIED_GRADIENT,
+            self.on_applied,
+            common.CHAIN_QOS if self.mode == "lockstep" else common.LATEST_QOS,
         )
         self.sent_wall: dict[int, float] = {}
         self.latencies: list[float] = []
         self.on_time = 0
         self.late = 0
         self.latest_applied: tuple[int, np.ndarray] | None = None
+        self.last_stamp: int | None = None
         self.started = False
         self.matched_at: float | None = None
         self.last_publish_wall = 0.0
@@ -153,7 +158,8 @@ class PlantSimulator(Node):
         if self.mode == "lockstep":
             self.create_timer(0.01, self.lockstep_tick)
         else:
-            self.create_timer(sc.dt, self.realtime_tick)
+            self.create_timer(0.01, self.realtime_start)
+            self.realtime_timer = None
         self.get_logger().info(
             f"plant ready: {self.mode}, {sc.sample_rate:g} Hz, seed "
             f"{sc.seed if seed < 0 else seed}, robot {robot.source}"
@@ -250,9 +256,24 @@ class PlantSimulator(Node):
         self.done = True
 
     # -- real time --------------------------------------------------------------------------------
+    def realtime_start(self) -> None:
+        """Start the wall-clock loop once the graph is there, as in lock-step."""
+        if self.realtime_timer is not None:
+            return
+        now = time.perf_counter()
+        if self.measure_pub.get_subscription_count() < self.min_subscribers:
+            return
+        if self.matched_at is None:
+            self.matched_at = now
+        if now - self.matched_at < self.start_delay:
+            return
+        self.started = True
+        self.get_logger().info(f"subscribers matched: stepping at {self.scenario.sample_rate:g} Hz")
+        self.realtime_timer = self.create_timer(self.scenario.dt, self.realtime_tick)
+
     def realtime_tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        if self.k > 0:
+        if self.last_stamp is not None:  # every tick but the first advances the plant
             u = np.zeros(3)
             if self.latest_applied is not None:
                 stamp, value = self.latest_applied
@@ -294,7 +315,7 @@ class PlantSimulator(Node):
         if self.mode == "realtime":
             values.update(on_time=self.on_time, late=self.late)
         self.latencies = []
-        waiting = self.mode == "lockstep" and not self.started
+        waiting = not self.started
         message = "waiting for subscribers" if waiting else "stepping"
         self.diag_pub.publish(common.diagnostics_message(self, common.OK, message, values))
 
