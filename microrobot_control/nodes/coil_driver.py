@@ -54,7 +54,7 @@ class CoilDriver(Node):
         self.timeout = common.declare_float(
             self,
             "command_timeout",
-            0.01,
+            0.02,
             "a command older than this [s], or none for this long on wall time, gives zero "
             "gradient",
             low=1e-4,
@@ -137,10 +137,7 @@ class CoilDriver(Node):
         self.fault = fault
 
     def publish(self, stamp: int, u: np.ndarray) -> None:
-        msg = Vector3Stamped()
-        msg.header.stamp = common.ns_to_stamp(stamp)
-        msg.header.frame_id = common.VESSEL_FRAME
-        msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in u)
+        msg = common.vector3_stamped(stamp, u)
         self.pub.publish(msg)
         self.last_stamp = stamp
         self.applied_nonzero = bool(np.any(u != 0.0))

@@ -150,6 +150,17 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def vector3_stamped(stamp_ns: int, u: Sequence[float]) -> Any:
+    """A ``geometry_msgs/Vector3Stamped`` in frame ``vessel`` (a gradient [T/m])."""
+    from geometry_msgs.msg import Vector3Stamped
+
+    msg = Vector3Stamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = VESSEL_FRAME
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in u)
+    return msg
+
+
 def finite(values: Sequence[float]) -> bool:
     """All finite (no NaN, no infinity)."""
     return all(math.isfinite(v) for v in values)
@@ -318,6 +329,13 @@ def declare_gains_section(node: Node, keys: Sequence[tuple[str, int]]) -> dict[s
             + " (pass the gains file with --ros-args --params-file FILE)"
         )
     return out
+
+
+def refuse_unverified(what: str, checks: Any) -> None:
+    """Raise NodeConfigError listing every failed certificate check (no gains, no actuation)."""
+    failing = [f"{c.name} on {c.axis}" for c in checks if not c.ok]
+    if failing:
+        raise NodeConfigError(f"{what} gains fail verification: " + ", ".join(failing))
 
 
 # ---------------------------------------------------------------------------------------------

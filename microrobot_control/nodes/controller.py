@@ -93,7 +93,7 @@ class ControllerNode(Node):
         self.input_timeout = common.declare_float(
             self,
             "input_timeout",
-            0.01,
+            0.02,
             "wall-time mode: estimate or measurement older than this [s] is stale",
             low=1e-4,
             high=10.0,
@@ -124,16 +124,14 @@ class ControllerNode(Node):
             scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
         except MicrorobotError as exc:
             raise common.NodeConfigError(str(exc)) from None
-        failing = [
-            f"{c.name} on {c.axis}"
-            for name, ax in zip(AXES, gains.axes, strict=True)
-            for c in controller_checks(name, ax, gains.a)
-            if not c.ok
-        ]
-        if failing:
-            raise common.NodeConfigError(
-                "controller gains fail verification: " + ", ".join(failing)
-            )
+        common.refuse_unverified(
+            "controller",
+            (
+                c
+                for name, ax in zip(AXES, gains.axes, strict=True)
+                for c in controller_checks(name, ax, gains.a)
+            ),
+        )
         self.dt = scenario.dt
         self.controller = TrackingController(
             gains.a,
@@ -315,10 +313,7 @@ class ControllerNode(Node):
         self.publish(stamp, np.zeros(3))
 
     def publish(self, stamp: int, u: np.ndarray) -> None:
-        msg = Vector3Stamped()
-        msg.header.stamp = common.ns_to_stamp(stamp)
-        msg.header.frame_id = common.VESSEL_FRAME
-        msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in u)
+        msg = common.vector3_stamped(stamp, u)
         self.pub.publish(msg)
         self.last_stamp = stamp
         self.last_msg = msg

@@ -49,7 +49,7 @@ class ObserverNode(Node):
         self.timeout = common.declare_float(
             self,
             "applied_gradient_timeout",
-            0.01,
+            0.02,
             "wall-time mode: an applied gradient older than this [s] counts as zero",
             low=1e-4,
             high=10.0,
@@ -62,14 +62,14 @@ class ObserverNode(Node):
             scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
         except MicrorobotError as exc:
             raise common.NodeConfigError(str(exc)) from None
-        failing = [
-            f"{c.name} on {c.axis}"
-            for name, ax in zip(AXES, gains.axes, strict=True)
-            for c in observer_checks(name, ax, gains.a, gains.sample_period)
-            if not c.ok
-        ]
-        if failing:
-            raise common.NodeConfigError("observer gains fail verification: " + ", ".join(failing))
+        common.refuse_unverified(
+            "observer",
+            (
+                c
+                for name, ax in zip(AXES, gains.axes, strict=True)
+                for c in observer_checks(name, ax, gains.a, gains.sample_period)
+            ),
+        )
         self.dt_ns = round(gains.sample_period * 1e9)
         self.observer = LuenbergerObserver(
             gains.a,

@@ -98,7 +98,7 @@ class PlantSimulator(Node):
         self.gradient_timeout = common.declare_float(
             self,
             "gradient_timeout",
-            0.005,
+            0.02,
             "real time: an applied gradient older than this [s] counts as zero",
             low=1e-4,
             high=10.0,
@@ -211,19 +211,22 @@ class PlantSimulator(Node):
         self.plant.step(u, w)
         self.k += 1
 
+    def graph_ready(self, now: float) -> bool:
+        """Enough subscribers on measured_position, and ``start_delay`` since they matched."""
+        if self.measure_pub.get_subscription_count() < self.min_subscribers:
+            return False
+        if self.matched_at is None:
+            self.matched_at = now
+        return now - self.matched_at >= self.start_delay
+
     # -- lock-step ------------------------------------------------------------------------------
     def lockstep_tick(self) -> None:
         now = time.perf_counter()
         if not self.started:
-            if self.measure_pub.get_subscription_count() < self.min_subscribers:
-                return
-            if self.matched_at is None:
-                self.matched_at = now
-            if now - self.matched_at < self.start_delay:
-                return
-            self.started = True
-            self.get_logger().info("subscribers matched: starting at t = 0")
-            self.publish_step(0)
+            if self.graph_ready(now):
+                self.started = True
+                self.get_logger().info("subscribers matched: starting at t = 0")
+                self.publish_step(0)
             return
         if self.done:
             return
@@ -260,12 +263,7 @@ class PlantSimulator(Node):
         """Start the wall-clock loop once the graph is there, as in lock-step."""
         if self.realtime_timer is not None:
             return
-        now = time.perf_counter()
-        if self.measure_pub.get_subscription_count() < self.min_subscribers:
-            return
-        if self.matched_at is None:
-            self.matched_at = now
-        if now - self.matched_at < self.start_delay:
+        if not self.graph_ready(time.perf_counter()):
             return
         self.started = True
         self.get_logger().info(f"subscribers matched: stepping at {self.scenario.sample_rate:g} Hz")
