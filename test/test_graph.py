@@ -127,9 +127,12 @@ def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     assert len(stamps) > 1000
     # wall-clock stamps, at a sample period of about 1 ms on average
     assert 0.5e6 < np.median(np.diff(stamps)) < 5e6
-    # the loop is closed: a good share of the measurements are answered with their own stamp
-    answered = np.isin(stamps, session.applied_gradient.stamp_ns).mean()
-    assert answered > 0.3
+    # the loop is closed and stamps travel the chain: applied gradients carry the stamps of the
+    # measurements they answer (the watchdog's and the shutdown zero aside). How many of the
+    # measurements get an answer before the next one depends on the load; many must.
+    applied = session.applied_gradient.stamp_ns
+    assert np.isin(applied, stamps).mean() > 0.95
+    assert np.isin(stamps, applied).sum() >= 100
     assert np.all(np.abs(session.applied_gradient["vector"]) <= U_MAX * (1 + 1e-12))
     # the robot moved with the reference (the plant steps with the applied gradients)
     moved = np.abs(session.ground_truth["position"][-1] - session.ground_truth["position"][0])
