@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 
+# run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
+# own (the user's ROS_DOMAIN_ID wins).
 from _graph import chain_timing, emit, machine, run_session
 
 

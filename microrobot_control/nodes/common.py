@@ -331,6 +331,23 @@ def declare_gains_section(node: Node, keys: Sequence[tuple[str, int]]) -> dict[s
     return out
 
 
+def verified_gains(
+    node: Node, what: str, keys, parse: Callable, checks_of: Callable, scenario_file: str
+) -> tuple[Any, Any]:
+    """Declare this node's gains parameters, validate them with ``parse``, load the scenario
+    and refuse (NodeConfigError) unless every check of ``checks_of(gains)`` holds."""
+    from ..config import config_path, load_scenario
+
+    params = declare_gains_section(node, keys)
+    try:
+        gains = parse(params, source="parameters", prefix="")
+        scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
+    except MicrorobotError as exc:
+        raise NodeConfigError(str(exc)) from None
+    refuse_unverified(what, checks_of(gains))
+    return gains, scenario
+
+
 def refuse_unverified(what: str, checks: Any) -> None:
     """Raise NodeConfigError listing every failed certificate check (no gains, no actuation)."""
     failing = [f"{c.name} on {c.axis}" for c in checks if not c.ok]

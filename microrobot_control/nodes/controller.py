@@ -23,9 +23,8 @@ from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from ..certificates import controller_checks
-from ..config import AXES, config_path, load_scenario
+from ..config import AXES
 from ..controller import TrackingController
-from ..errors import MicrorobotError
 from ..gains import controller_section
 from . import common
 
@@ -118,19 +117,17 @@ class ControllerNode(Node):
                 (f"alpha_{a}", 0),
             ]
         keys += [("u_max", 0), ("a", 0), ("b", 0), ("feed_gravity", -1), ("formulation", -2)]
-        params = common.declare_gains_section(self, keys)
-        try:
-            gains = controller_section(params, source="parameters", prefix="")
-            scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
-        except MicrorobotError as exc:
-            raise common.NodeConfigError(str(exc)) from None
-        common.refuse_unverified(
+        gains, scenario = common.verified_gains(
+            self,
             "controller",
-            (
+            keys,
+            controller_section,
+            lambda gains: (
                 c
                 for name, ax in zip(AXES, gains.axes, strict=True)
                 for c in controller_checks(name, ax, gains.a)
             ),
+            scenario_file,
         )
         self.dt = scenario.dt
         self.controller = TrackingController(

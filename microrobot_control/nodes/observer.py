@@ -20,8 +20,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
 from ..certificates import observer_checks
-from ..config import AXES, config_path, load_scenario
-from ..errors import MicrorobotError
+from ..config import AXES
 from ..gains import observer_section
 from ..observer import LuenbergerObserver
 from . import common
@@ -56,19 +55,17 @@ class ObserverNode(Node):
         )
         keys = [(f"L_{a}", 2) for a in AXES] + [(f"mu_{a}", 0) for a in AXES]
         keys += [(f"Po_{a}", 4) for a in AXES] + [("a", 0), ("b", 0), ("sample_period", 0)]
-        params = common.declare_gains_section(self, keys)
-        try:
-            gains = observer_section(params, source="parameters", prefix="")
-            scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
-        except MicrorobotError as exc:
-            raise common.NodeConfigError(str(exc)) from None
-        common.refuse_unverified(
+        gains, scenario = common.verified_gains(
+            self,
             "observer",
-            (
+            keys,
+            observer_section,
+            lambda gains: (
                 c
                 for name, ax in zip(AXES, gains.axes, strict=True)
                 for c in observer_checks(name, ax, gains.a, gains.sample_period)
             ),
+            scenario_file,
         )
         self.dt_ns = round(gains.sample_period * 1e9)
         self.observer = LuenbergerObserver(
