@@ -150,10 +150,11 @@ class CoilDriver(Node):
         self.get_logger().info("coil driver stopped: zero gradient published")
 
     def publish_diagnostics(self) -> None:
-        level = (
-            common.ERROR if self.fault else (common.WARN if self.count["saturated"] else common.OK)
-        )
-        message = self.fault or "applying"
+        # WARN while saturating (in the last period), ERROR while refusing inputs.
+        saturating = self.count["saturated"] > getattr(self, "_saturated_reported", 0)
+        self._saturated_reported = self.count["saturated"]
+        level = common.ERROR if self.fault else (common.WARN if saturating else common.OK)
+        message = self.fault or ("saturating" if saturating else "applying")
         values = dict(self.count, u_max_Tpm=self.u_max, saturation=self.policy)
         self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
 

@@ -317,10 +317,11 @@ class ControllerNode(Node):
         self.count["commands"] += 1
 
     def publish_diagnostics(self) -> None:
-        level = (
-            common.ERROR if self.fault else (common.WARN if self.count["saturated"] else common.OK)
-        )
-        message = self.fault or "tracking"
+        # WARN while saturating (in the last period), ERROR while refusing inputs.
+        saturating = self.count["saturated"] > getattr(self, "_saturated_reported", 0)
+        self._saturated_reported = self.count["saturated"]
+        level = common.ERROR if self.fault else (common.WARN if saturating else common.OK)
+        message = self.fault or ("saturating" if saturating else "tracking")
         self.diag_pub.publish(common.diagnostics_message(self, level, message, self.count))
 
 
