@@ -243,6 +243,12 @@ def cmd_make_reference_bag(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from .compare import cmd_compare as run_compare
+
+    return run_compare(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="microrobot",
@@ -311,6 +317,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1000.0, help="samples per second (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the trajectory (default 0)")
     p.set_defaults(func=cmd_make_reference_bag)
+    p = sub.add_parser("compare", help="1D comparison: LMI designs vs GPC, PID, LQG (Sec. 4.1)")
+    _add_model_args(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of D and of the noise (default 0)")
+    p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
+    p.add_argument("--out", default=None, help="folder for the two PNG figures")
+    p.set_defaults(func=cmd_compare)
     return parser
 
 
