@@ -207,7 +207,12 @@ def cmd_report(args) -> int:
     report = analyze(session, settle_s=args.settle)
     print(format_report(report))
     if args.out:
-        paths = write_figures(report, args.out)
+        phantom = None
+        if args.phantom != "none":
+            from .vessel import load_phantom
+
+            phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
+        paths = write_figures(report, args.out, phantom=phantom)
         print(f"  wrote {len(paths)} figures into {args.out}")
     if args.json:
         path = Path(args.json)
@@ -222,19 +227,41 @@ def cmd_make_reference_bag(args) -> int:
 
     if not args.duration > 0 or not args.rate > 0:
         raise MicrorobotError("--duration and --rate must be positive")
-    t_ns, p, v, a = synthetic_reference(duration_s=args.duration, rate_hz=args.rate, seed=args.seed)
+    if args.branch:
+        from .reference import centerline_reference
+        from .vessel import load_phantom
+
+        phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
+        path = phantom.path_to(args.branch)
+        try:
+            t_ns, p, v, a = centerline_reference(
+                path.points, duration_s=args.duration, rate_hz=args.rate
+            )
+        except ValueError as exc:
+            raise MicrorobotError(str(exc)) from None
+        generator = (
+            f"microrobot_control.reference.centerline_reference along the phantom from its root "
+            f"to the end of {args.branch} and back (synthetic, not an operator)"
+        )
+        how = f"--branch {args.branch}"
+    else:
+        t_ns, p, v, a = synthetic_reference(
+            duration_s=args.duration, rate_hz=args.rate, seed=args.seed
+        )
+        generator = "microrobot_control.bags.synthetic_reference (synthetic, not an operator)"
+        how = f"--seed {args.seed}"
     notes = {
-        "generator": "microrobot_control.bags.synthetic_reference (synthetic, not an operator)",
+        "generator": generator,
         "command": (
             f"microrobot make-reference-bag --out DIR --duration {args.duration:g} "
-            f"--rate {args.rate:g} --seed {args.seed}"
+            f"--rate {args.rate:g} {how}"
         ),
     }
     write_reference_bag(args.out, t_ns, p, v, a, custom_data=notes)
     span = p - p[0]
     print(
         f"wrote {args.out}: {len(t_ns)} samples on /reference at {args.rate:g} Hz, "
-        f"{(t_ns[-1] - t_ns[0]) * 1e-9:.3f} s, seed {args.seed}; excursion "
+        f"{(t_ns[-1] - t_ns[0]) * 1e-9:.3f} s, {how.lstrip('-')}; excursion "
         + ", ".join(
             f"{name} {_um(lo)}..{_um(hi)}"
             for name, lo, hi in zip(AXES, span.min(axis=0), span.max(axis=0), strict=True)
@@ -300,6 +327,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="metrics and figures of a recorded graph session")
     p.add_argument("bag", help="rosbag2 directory recorded by bag_recorder")
     p.add_argument("--out", default=None, help="folder for the PNG figures")
+    p.add_argument(
+        "--phantom",
+        default=None,
+        help="vessel phantom drawn in the tracking figures (default: "
+        "config/vessel_phantom.yaml; 'none' for no vessel)",
+    )
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
     p.add_argument(
         "--settle",
@@ -316,6 +349,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
     p.add_argument("--rate", type=float, default=1000.0, help="samples per second (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the trajectory (default 0)")
+    p.add_argument(
+        "--branch",
+        default=None,
+        help="instead: out and back along the vessel phantom, root to this branch",
+    )
+    p.add_argument(
+        "--phantom", default=None, help="phantom for --branch (default: config/vessel_phantom.yaml)"
+    )
     p.set_defaults(func=cmd_make_reference_bag)
     p = sub.add_parser("compare", help="1D comparison: LMI designs vs GPC, PID, LQG (Sec. 4.1)")
     _add_model_args(p)

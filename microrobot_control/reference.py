@@ -44,3 +44,76 @@ class LissajousReference:
     def peak_feedforward(self, drag: float) -> float:
         """Largest ``|a p_d' + p_d''|`` on any axis [m/s^2]."""
         return float(np.max(self.amplitude * self.omega * np.hypot(drag, self.omega)))
+
+
+def _minimum_jerk(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quintic 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1] and its first two derivatives."""
+    tau = np.clip(tau, 0.0, 1.0)
+    s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+    ds = 30.0 * tau**2 * (1.0 - tau) ** 2
+    dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+    return s, ds, dds
+
+
+def centerline_reference(
+    points: np.ndarray,
+    *,
+    duration_s: float = 60.0,
+    rate_hz: float = 1000.0,
+    pause_s: float = 5.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Out and back along a vessel centerline, smooth, at rest at both ends.
+
+    The centerline (for example ``Phantom.path_to(branch).points``) is interpolated by a cubic
+    spline in its arc length, so the path is twice differentiable through the polyline's
+    corners; the arc length follows a minimum-jerk profile out (over half the time left by the
+    pauses), a pause at the far end, the same back, and a final pause.
+
+    Parameters
+    ----------
+    points : array_like, shape (m, 3)
+        Centerline points [m], from the start (the robot's injection point) outwards.
+    duration_s, rate_hz : float
+        Length [s] and sample rate [Hz] of the session.
+    pause_s : float
+        Rest at the far end and at the end [s].
+
+    Returns
+    -------
+    t_ns, p, v, a : ndarray
+        Sample times [ns] (n,), position [m], velocity [m/s], acceleration [m/s^2] (n, 3).
+    """
+    from scipy.interpolate import CubicSpline
+
+    points = np.asarray(points, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) < 2:
+        raise ValueError(f"points must be (m >= 2, 3), got shape {points.shape}")
+    move = (duration_s - 2.0 * pause_s) / 2.0
+    if move <= 0.0:
+        raise ValueError(
+            f"duration {duration_s:g} s leaves no time to move with {pause_s:g} s pauses"
+        )
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    keep = np.concatenate([[True], np.diff(arc) > 0.0])
+    spline = CubicSpline(arc[keep], points[keep], bc_type="natural")
+    length = float(arc[-1])
+    n = int(round(duration_s * rate_hz))
+    t = np.arange(n) / rate_hz
+    s = np.zeros(n)
+    ds = np.zeros(n)
+    dds = np.zeros(n)
+    out = t < move
+    hold = (t >= move) & (t < move + pause_s)
+    back = (t >= move + pause_s) & (t < 2.0 * move + pause_s)
+    f, df, ddf = _minimum_jerk(t[out] / move)
+    s[out], ds[out], dds[out] = length * f, length * df / move, length * ddf / move**2
+    s[hold] = length
+    f, df, ddf = _minimum_jerk((t[back] - move - pause_s) / move)
+    s[back], ds[back], dds[back] = length * (1 - f), -length * df / move, -length * ddf / move**2
+    p = spline(s)
+    d1 = spline(s, 1)
+    d2 = spline(s, 2)
+    v = d1 * ds[:, None]
+    a = d2 * ds[:, None] ** 2 + d1 * dds[:, None]
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    return t_ns, p, v, a

@@ -375,12 +375,32 @@ def _axes_per_axis(fig, title: str, ylabel: str):
     return axes
 
 
-def write_figures(report: SessionReport, out: str | Path, *, dpi: int = 120) -> list[Path]:
+def _lumen_discs(phantom, step: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``step`` [m] along every centerline, with the lumen radius there."""
+    centers, radii = [], []
+    for name in phantom.branches:
+        branch = phantom.branch(name)
+        for (a, b), (ra, rb) in zip(
+            zip(branch.points[:-1], branch.points[1:], strict=True),
+            zip(branch.radii[:-1], branch.radii[1:], strict=True),
+            strict=True,
+        ):
+            n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+            w = np.linspace(0.0, 1.0, n)[:, None]
+            centers.append(a + w * (b - a))
+            radii.append(ra + w[:, 0] * (rb - ra))
+    return np.concatenate(centers), np.concatenate(radii)
+
+
+def write_figures(
+    report: SessionReport, out: str | Path, *, dpi: int = 120, phantom=None
+) -> list[Path]:
     """Write the PNG figures (matplotlib, Agg) into ``out``; return their paths.
 
     3D tracking, xy and xz tracking, position and velocity tracking errors per axis, position
     and velocity estimation errors per axis, and the gradients (command and applied, with the
-    limit when known).
+    limit when known). With a ``phantom`` (:class:`microrobot_control.vessel.Phantom`) the
+    tracking figures show the vessel: centerlines in 3D, the projected lumen in 2D.
     """
     from matplotlib.figure import Figure
 
@@ -396,8 +416,19 @@ def write_figures(report: SessionReport, out: str | Path, *, dpi: int = 120) -> 
         written.append(path)
 
     r = report
+    discs = _lumen_discs(phantom) if phantom is not None else None
     fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
+    if phantom is not None:
+        for k, name in enumerate(phantom.branches):
+            branch = phantom.branch(name)
+            ax.plot(
+                *(branch.points * mm).T,
+                color="0.6",
+                lw=1.0 + 4e3 * float(branch.radii.mean()),
+                alpha=0.5,
+                label="vessel (centerlines)" if k == 0 else None,
+            )
     ax.plot(*(r.p_d * mm).T, label="reference", lw=1.2)
     ax.plot(*(r.position * mm).T, label="microrobot", lw=0.8, ls="--")
     ax.set_xlabel("x [mm]")
@@ -410,6 +441,22 @@ def write_figures(report: SessionReport, out: str | Path, *, dpi: int = 120) -> 
     fig = Figure(figsize=(10, 4.5))
     for k, (i, j) in enumerate(((0, 1), (0, 2))):
         ax = fig.add_subplot(1, 2, k + 1)
+        if discs is not None:
+            from matplotlib.collections import PatchCollection
+            from matplotlib.patches import Circle
+
+            centers, radii = discs
+            lumen = [
+                Circle((c[i] * mm, c[j] * mm), rad * mm)
+                for c, rad in zip(centers, radii, strict=True)
+            ]
+            ax.add_collection(
+                PatchCollection(
+                    lumen, facecolor="0.85", edgecolor="none", label="vessel lumen (projected)"
+                )
+            )
+            ax.autoscale_view()
+            ax.set_aspect("equal", adjustable="datalim")
         ax.plot(r.p_d[:, i] * mm, r.p_d[:, j] * mm, label="reference", lw=1.2)
         ax.plot(r.position[:, i] * mm, r.position[:, j] * mm, label="microrobot", lw=0.8, ls="--")
         ax.set_xlabel(f"{AXIS_NAMES[i]} [mm]")

@@ -1,0 +1,49 @@
+"""The reference along the phantom's centerline (the demo's bundled session)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from microrobot_control.bags import read_reference
+from microrobot_control.cli import main
+from microrobot_control.config import CONFIG_DIR
+from microrobot_control.reference import centerline_reference
+from microrobot_control.vessel import load_phantom
+
+REPO = CONFIG_DIR.parent
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    return load_phantom(CONFIG_DIR / "vessel_phantom.yaml")
+
+
+def test_out_and_back_inside_the_lumen_smooth_and_at_rest(phantom):
+    path = phantom.path_to("left_up_b")
+    t_ns, p, v, a = centerline_reference(path.points, duration_s=20.0, rate_hz=1000.0, pause_s=2.0)
+    dt = 1e-3
+    np.testing.assert_allclose(p[0], path.points[0], atol=1e-12)
+    np.testing.assert_allclose(p[-1], path.points[0], atol=1e-9)
+    np.testing.assert_allclose(v[[0, -1]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.gradient(p, dt, axis=0)[1:-1], v[1:-1], atol=1e-8)
+    # (the spline's third derivative jumps at its knots: a few samples differ by ~2e-6 there)
+    np.testing.assert_allclose(np.gradient(v, dt, axis=0)[1:-1], a[1:-1], atol=1e-5)
+    assert np.all(phantom.signed_distance(p) < 0.0)
+    # it reaches the far end of the branch
+    far = np.linalg.norm(p - path.points[-1], axis=1).min()
+    assert far < 1e-9
+    assert np.all(np.diff(t_ns) == 1_000_000)
+
+
+def test_bundled_vessel_bag_is_inside_the_phantom(phantom):
+    track = read_reference(REPO / "bags" / "vessel_left_up_b_60s")
+    assert len(track.t_ns) == 60_000
+    assert np.all(phantom.signed_distance(track.p) < -200e-6)
+
+
+def test_unknown_branch_is_one_line(tmp_path, capsys):
+    assert main(["make-reference-bag", "--out", str(tmp_path / "b"), "--branch", "nowhere"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nowhere" in err[0]
+    assert not (tmp_path / "b").exists()
