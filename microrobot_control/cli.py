@@ -276,6 +276,12 @@ def cmd_compare(args) -> int:
     return run_compare(args)
 
 
+def cmd_montecarlo(args) -> int:
+    from .montecarlo import cmd_montecarlo as run_montecarlo
+
+    return run_montecarlo(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="microrobot",
@@ -364,6 +370,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
     p.add_argument("--out", default=None, help="folder for the two PNG figures")
     p.set_defaults(func=cmd_compare)
+
+    from .montecarlo import add_arguments as add_montecarlo_arguments
+
+    p = sub.add_parser("montecarlo", help="closed-loop runs with mismatch, seeds, start offsets")
+    add_montecarlo_arguments(p)
+    p.set_defaults(func=cmd_montecarlo)
     return parser
 
 

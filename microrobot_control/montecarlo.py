@@ -48,8 +48,10 @@ RUN_FIELDS = (
 class MonteCarloResult:
     """Per-run arrays (shape (runs,), ``offset_m`` (runs, 3)) and the settings of a campaign.
 
-    ``clearance_m`` is the smallest distance between the robot's surface and the vessel wall
-    over the whole logged trajectory (``-(signed_distance + radius)``; positive in the lumen).
+    ``clearance_m`` is the smallest distance between the robot's centre and the vessel wall
+    over the whole logged trajectory (``-signed_distance``; positive in the lumen). The centre,
+    not the surface: the paper's 0.5 mm robot fills the phantom's 0.5 mm branch, so its surface
+    touches the wall there by construction.
     """
 
     runs: int
@@ -78,7 +80,7 @@ class MonteCarloResult:
 
     @property
     def in_lumen(self) -> np.ndarray:
-        """The whole robot (centre plus radius) stayed inside the vessel phantom."""
+        """The robot's centre stayed inside the vessel phantom for the whole run."""
         return self.clearance_m > 0.0
 
     def per_run(self) -> dict[str, list]:
@@ -152,12 +154,16 @@ def run_scenario(scenario: Scenario, draw: RunDraw) -> Scenario:
     return replace(scenario, position0=np.asarray(scenario.position0, float) + draw.offset_m)
 
 
+#: The branch the runs' reference goes to and back from (the demo's bundled session too).
+VESSEL_BRANCH = "left_up_b"
+
 # Campaign settings of this process (set once per worker by _init_worker).
 _CTX: dict = {}
 
 
 def _init_worker(robot, scenario, gains, phantom, duration, mismatch, seed, start_offset) -> None:
-    from .simulation import default_reference, simulate
+    from .reference import vessel_reference
+    from .simulation import simulate
 
     _CTX.update(
         robot=robot,
@@ -168,7 +174,14 @@ def _init_worker(robot, scenario, gains, phantom, duration, mismatch, seed, star
         mismatch=mismatch,
         seed=seed,
         start_offset=start_offset,
-        reference=default_reference(scenario),  # at the injection point, not the offset start
+        # Out and back along the phantom from the injection point (not the offset start), so
+        # that "stayed in the lumen" means something.
+        reference=vessel_reference(
+            phantom,
+            VESSEL_BRANCH,
+            duration_s=duration or scenario.duration,
+            rate_hz=scenario.sample_rate,
+        ),
     )
     # Compile (or load from numba's cache) the kernel once per process, before the first run.
     simulate(robot, scenario, gains, duration=scenario.settle_time + 10 * scenario.dt)
@@ -189,7 +202,7 @@ def _run_one(index: int) -> tuple:
         seed=draw.run_seed,
     )
     m = result.metrics
-    depth = float(np.max(c["phantom"].signed_distance(result.log.position))) + robot.radius
+    depth = float(np.max(c["phantom"].signed_distance(result.log.position)))
     return (
         draw.run_seed,
         draw.eta_factor,
@@ -318,7 +331,7 @@ def format_summary(result: MonteCarloResult) -> str:
             f"  within the force limit       {s['fraction_within_force_limit'] * 100:.1f} % "
             "of runs (by construction: the controller clips at u_max, the coils at the true "
             "robot's F_max)",
-            f"  robot stayed in the lumen    {s['fraction_in_lumen'] * 100:.1f} % of runs "
+            f"  centre stayed in the lumen   {s['fraction_in_lumen'] * 100:.1f} % of runs "
             f"(min clearance {_um(s['clearance_min_m'])})",
             f"  throughput                   {s['runs_per_minute']:.0f} runs/minute "
             f"({s['wall_s']:.1f} s wall)",

@@ -117,3 +117,37 @@ def centerline_reference(
     a = d2 * ds[:, None] ** 2 + d1 * dds[:, None]
     t_ns = np.round(t * 1e9).astype(np.int64)
     return t_ns, p, v, a
+
+
+class TrajectoryReference:
+    """A sampled reference (for example :func:`centerline_reference`) with the interface of
+    :class:`LissajousReference`: linear interpolation between samples, held at the ends.
+
+    Parameters
+    ----------
+    t_ns : array_like, shape (n,)
+        Sample times [ns], increasing.
+    p, v, a : array_like, shape (n, 3)
+        Position [m], velocity [m/s], acceleration [m/s^2].
+    """
+
+    def __init__(self, t_ns: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
+        self.t = np.asarray(t_ns, dtype=float) * 1e-9
+        self.p, self.v, self.a = (np.asarray(x, dtype=float) for x in (p, v, a))
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration at times ``t`` [s], shape (n, 3)."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        return tuple(
+            np.stack([np.interp(t, self.t, x[:, i]) for i in range(3)], axis=1)
+            for x in (self.p, self.v, self.a)
+        )
+
+
+def vessel_reference(phantom, branch: str, *, duration_s: float, rate_hz: float):
+    """:class:`TrajectoryReference` out and back along ``phantom`` to the end of ``branch``."""
+    pause = min(5.0, duration_s / 6.0)
+    t_ns, p, v, a = centerline_reference(
+        phantom.path_to(branch).points, duration_s=duration_s, rate_hz=rate_hz, pause_s=pause
+    )
+    return TrajectoryReference(t_ns, p, v, a)

@@ -8,16 +8,20 @@ import json
 import numpy as np
 import pytest
 
+from microrobot_control.config import CONFIG_DIR
 from microrobot_control.errors import MicrorobotError
 from microrobot_control.montecarlo import (
     RUN_FIELDS,
+    VESSEL_BRANCH,
     add_arguments,
     cmd_montecarlo,
     draw_run,
     run_montecarlo,
     summarize,
 )
+from microrobot_control.reference import vessel_reference
 from microrobot_control.simulation import simulate
+from microrobot_control.vessel import load_phantom
 
 DURATION = 2.0
 
@@ -83,7 +87,15 @@ def test_no_mismatch_no_offset_equals_simulate(robot, scenario, default_gains) -
     )
     run_seed = draw_run(3, 0, 0.0, 0.0).run_seed
     assert mc.run_seed[0] == run_seed
-    m = simulate(robot, scenario, default_gains, duration=DURATION, seed=run_seed).metrics
+    reference = vessel_reference(
+        load_phantom(CONFIG_DIR / "vessel_phantom.yaml"),
+        VESSEL_BRANCH,
+        duration_s=DURATION,
+        rate_hz=scenario.sample_rate,
+    )
+    m = simulate(
+        robot, scenario, default_gains, duration=DURATION, seed=run_seed, reference=reference
+    ).metrics
     assert mc.rms_error_m[0] == m.rms_error_m
     assert mc.max_error_m[0] == m.max_error_m
     assert mc.peak_gradient_Tpm[0] == m.peak_gradient_Tpm
