@@ -59,6 +59,14 @@ QOS_BY_TOPIC: dict[str, QoSProfile] = {
     common.DIAGNOSTICS: common.DIAGNOSTICS_QOS,
 }
 
+#: Topics that only the graph's own (transient-local) publishers feed.
+GRAPH_ONLY_TOPICS = (
+    common.STATE_ESTIMATE,
+    common.GRADIENT_COMMAND,
+    common.APPLIED_GRADIENT,
+    common.GROUND_TRUTH,
+)
+
 #: History depth of the recorder's subscriptions. The graph does not wait for the recorder,
 #: so a lock-step run can outpace it for a while; DDS keeps (and acknowledges) what arrives
 #: in this history until the callback takes it. Depth does not enter QoS compatibility.
@@ -70,18 +78,21 @@ DRAIN_LIMIT = 200
 
 
 def recording_qos(name: str) -> QoSProfile:
-    """The topic's profile of :mod:`common`, history deepened, durability volatile.
+    """The topic's profile of :mod:`common`, history deepened.
 
-    A volatile subscription is compatible with every reliable publisher, transient local or
-    not (a lab's own tools publish volatile); the recorder starts before the graph, so it needs
-    no history.
+    Topics only the graph's own nodes publish (``state_estimate``, ``gradient_command``,
+    ``applied_gradient``, ``ground_truth``) are recorded transient local, like they are
+    published: a subscription matched a few ms late still gets the first samples. The others
+    (``measured_position``, ``reference``, ...) may come from a lab's own tools, which publish
+    volatile: there the recorder subscribes volatile, compatible with every reliable publisher.
     """
     base = QOS_BY_TOPIC.get(name, common.CHAIN_QOS)
+    own = name.lstrip("/") in GRAPH_ONLY_TOPICS
     return QoSProfile(
         history=base.history,
         depth=max(base.depth, RECORD_DEPTH),
         reliability=base.reliability,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if own else DurabilityPolicy.VOLATILE,
     )
 
 

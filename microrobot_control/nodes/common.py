@@ -5,11 +5,12 @@ Nothing here holds control math; see the package's core modules for that.
 QoS choices (documented in the README):
 
 * control chain (``measured_position``, ``ground_truth``, ``state_estimate``,
-  ``gradient_command``, ``applied_gradient``): reliable, transient local, keep last 100.
+  ``gradient_command``, ``applied_gradient``): reliable, transient local, keep last 1000.
   Lock-step must not lose a sample; on loopback a reliable sample costs no more than a
-  best-effort one unless it is lost, and the depth absorbs a slow subscriber for 100 ms at
-  1 kHz. Transient local because discovery is not simultaneous: a subscription matched a few
-  milliseconds late (the observer to the coil driver, say) still gets the first samples.
+  best-effort one unless it is lost, and the depth absorbs a slow subscriber, or one matched
+  late (the recorder, while six processes start), for 1 s at 1 kHz. Transient local because
+  discovery is not simultaneous: a subscription matched late (the observer to the coil
+  driver, the recorder to the controller) still gets the first samples.
   A volatile subscriber (a user's tool) is compatible and just gets no history.
 * ``reference``: the same with keep last 2000, since the bag player publishes a look-ahead
   burst.
@@ -81,7 +82,7 @@ FALCON_FRAME = "falcon"
 
 CHAIN_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=100,
+    depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
