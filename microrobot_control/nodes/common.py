@@ -80,54 +80,31 @@ TOPIC_TYPES: dict[str, str] = {
 VESSEL_FRAME = "vessel"
 FALCON_FRAME = "falcon"
 
-CHAIN_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-REFERENCE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=2000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+
+def _reliable(depth: int, *, transient_local: bool) -> QoSProfile:
+    """Every profile of the graph is reliable keep-last; they differ in depth and durability."""
+    durability = DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=durability,
+    )
+
+
+CHAIN_QOS = _reliable(1000, transient_local=True)
+REFERENCE_QOS = _reliable(2000, transient_local=True)
 #: Subscriptions to inputs that may come from outside the graph (a lab's vision system, its own
 #: reference source): reliable and volatile, which any reliable publisher satisfies, transient
 #: local or not. The graph's own publishers stay transient local.
-INPUT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-REFERENCE_INPUT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=2000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+INPUT_QOS = _reliable(100, transient_local=False)
+REFERENCE_INPUT_QOS = _reliable(2000, transient_local=False)
 #: Wall-time (real-time) subscriptions of the chain: only the newest sample matters. A node
 #: that falls behind skips to the latest instead of working through a backlog (which only adds
 #: latency); compatible with every reliable publisher.
-LATEST_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-DIAGNOSTICS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+LATEST_QOS = _reliable(1, transient_local=False)
+CLOCK_QOS = _reliable(10, transient_local=False)
+DIAGNOSTICS_QOS = _reliable(10, transient_local=False)
 
 EXIT_CONFIG = 2
 
