@@ -126,6 +126,14 @@ class BagPlayer(Node):
             low=0,
             high=1000,
         )
+        self.wait_for_plant = common.declare_bool(
+            self,
+            "wait_for_plant",
+            False,
+            "wall mode: start only once measured_position flows (the plant is stepping), so the "
+            "session is not half over before the robot exists",
+        )
+        self.plant_seen = False
         if not bag:
             raise common.NodeConfigError("parameter bag is required (-p bag:=DIRECTORY)")
         self.lookahead_ns = round(lookahead * 1e9)
@@ -152,6 +160,12 @@ class BagPlayer(Node):
             common.make_subscription(self, ClockMsg, common.CLOCK, self.on_clock, common.CLOCK_QOS)
         else:
             self.create_timer(0.001, self.wall_tick, clock=steady)
+            if self.wait_for_plant:
+                from geometry_msgs.msg import PointStamped
+
+                common.make_subscription(
+                    self, PointStamped, common.MEASURED_POSITION, self.on_plant, common.LATEST_QOS
+                )
         self.create_timer(0.02, self.check_done, clock=steady)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         span = (self.samples[-1].t_ns - self.samples[0].t_ns) * 1e-9
@@ -193,9 +207,14 @@ class BagPlayer(Node):
             self.next += 1
         self._end_if_finished(self.clock_ns)
 
+    def on_plant(self, msg: Any) -> None:
+        self.plant_seen = True
+
     def wall_tick(self) -> None:
         if self.wall_start_ns is None:
             if self.pubs[common.REFERENCE].get_subscription_count() < self.min_subscribers:
+                return
+            if self.wait_for_plant and not self.plant_seen:
                 return
             self.wall_start_ns = time.monotonic_ns()
         elapsed = (time.monotonic_ns() - self.wall_start_ns) * self.rate
