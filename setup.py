@@ -60,6 +60,8 @@ setup(
         "pyyaml",
         "matplotlib",
         "numba",
+        "pyftdi",
+        "magpylib",
     ],
     extras_require={
         "test": ["pytest", "ruff", "colcon-common-extensions"],
