@@ -26,3 +26,16 @@ initial_state:                         # Table 2, robot
 observer_initial_state:                # Table 2, observer
   position: [1.0e-3, 1.0e-3, 2.0e-3]
   velocity: [0.0, 0.0, 0.0]
+wall:
+  # Robot-wall interaction, used where a vessel phantom is simulated (plant_simulator
+  # phantom_file, run_graph --phantom, montecarlo). Not in the paper: our documented models, see
+  # microrobot_control/wall.py. The defaults are order-of-magnitude literature values.
+  contact: true                 # rigid, inelastic wall: the robot (radius r) never overlaps it
+  friction: 0.0                 # Coulomb coefficient at an impact (0: frictionless)
+  near_wall_forces: false       # the paper lumps contact, van der Waals and electrostatics into w
+  hamaker_constant: 1.0e-20     # [J] robot / plasma / wall
+  min_gap: 1.0e-9               # [m] roughness-limited contact separation seen by those forces
+  debye_length: 0.78e-9         # [m] plasma, about 150 mM
+  zeta_robot: -0.02             # [V]
+  zeta_wall: -0.01              # [V]
+  relative_permittivity: 74.0   # water at 37 C

@@ -262,6 +262,69 @@ def load_robot(path: str | Path) -> Robot:
 
 
 @dataclass(frozen=True)
+class WallSettings:
+    """How the robot meets the vessel wall, where a vessel phantom is simulated.
+
+    See :mod:`microrobot_control.wall` for the models. The defaults are order-of-magnitude
+    literature values for a metallic microsphere in plasma against a vessel wall, not
+    measurements; near-wall forces are off by default, as in the paper, which lumps them into w.
+
+    Parameters
+    ----------
+    contact : bool
+        Rigid, inelastic wall: the robot never overlaps it.
+    friction : float
+        Coulomb coefficient on the tangential velocity at an impact (0: frictionless).
+    near_wall_forces : bool
+        Add van der Waals attraction and electric double-layer repulsion.
+    hamaker_constant : float
+        Hamaker constant of robot, plasma and wall, A [J].
+    min_gap : float
+        Smallest gap the surface forces see (roughness-limited contact separation) [m].
+    debye_length : float
+        Debye screening length of the fluid, 1 / kappa [m] (about 0.8 nm in plasma).
+    zeta_robot, zeta_wall : float
+        Surface (zeta) potentials [V].
+    relative_permittivity : float
+        Of the fluid (water at 37 C: 74).
+    """
+
+    contact: bool = True
+    friction: float = 0.0
+    near_wall_forces: bool = False
+    hamaker_constant: float = 1.0e-20
+    min_gap: float = 1.0e-9
+    debye_length: float = 0.78e-9
+    zeta_robot: float = -0.02
+    zeta_wall: float = -0.01
+    relative_permittivity: float = 74.0
+
+
+def _boolean(r: _Reader, key: str, default: bool) -> bool:
+    value = r.raw(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(f"expected true or false, got {value!r}", path=r.path, key=r._key(key))
+    return value
+
+
+def _wall_settings(r: _Reader) -> WallSettings:
+    d = WallSettings()
+    return WallSettings(
+        contact=_boolean(r, "contact", d.contact),
+        friction=r.number("friction", d.friction, nonnegative=True),
+        near_wall_forces=_boolean(r, "near_wall_forces", d.near_wall_forces),
+        hamaker_constant=r.number("hamaker_constant", d.hamaker_constant, nonnegative=True),
+        min_gap=r.number("min_gap", d.min_gap, positive=True),
+        debye_length=r.number("debye_length", d.debye_length, positive=True),
+        zeta_robot=r.number("zeta_robot", d.zeta_robot),
+        zeta_wall=r.number("zeta_wall", d.zeta_wall),
+        relative_permittivity=r.number(
+            "relative_permittivity", d.relative_permittivity, positive=True
+        ),
+    )
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Simulation scenario: disturbances, noise, initial conditions and sampling.
 
@@ -269,7 +332,7 @@ class Scenario:
     ``w_i(t) = gravity_i + amplitude_i sin(omega_i t + phase_i) + D_i(t)`` [m/s^2] with
     ``D_i`` drawn uniformly in ``[-uncertainty_bound_i, uncertainty_bound_i]`` and held for
     ``uncertainty_hold`` seconds. ``gravity`` is the only part assumed known to the observer and
-    the controller.
+    the controller. ``wall`` applies where a vessel phantom is simulated.
     """
 
     sample_rate: float
@@ -288,6 +351,7 @@ class Scenario:
     observer_velocity0: np.ndarray
     settle_time: float
     source: str = "<memory>"
+    wall: WallSettings = WallSettings()
 
     @property
     def dt(self) -> float:
@@ -325,6 +389,7 @@ def load_scenario(path: str | Path) -> Scenario:
         observer_velocity0=obs.vector("velocity"),
         settle_time=r.number("settle_time", 1.0, nonnegative=True),
         source=path,
+        wall=_wall_settings(r.section("wall")) if r.has("wall") else WallSettings(),
     )
     if scenario.settle_time >= scenario.duration:
         raise ConfigError("must be shorter than duration", path=path, key="settle_time")

@@ -58,25 +58,81 @@ def tracking_metrics(
     settle_time: float,
     force_per_gradient: float,
 ) -> TrackingMetrics:
-    """Compute :class:`TrackingMetrics` from logged arrays of shape (n, 3) (``saturated``: (n,))."""
+    """Compute :class:`TrackingMetrics` from logged arrays of shape (n, 3) (``saturated``: (n,)),
+    with the sample times ``t`` [s] increasing."""
     t = np.asarray(t, dtype=float)
-    after = t >= t[0] + settle_time
-    if not np.any(after):
+    # Samples are in time order: the ones after the settle time are a slice (a view, no copy).
+    first = int(np.searchsorted(t, t[0] + settle_time, side="left"))
+    if first >= len(t):
         raise ValueError("no samples after the settle time")
+    after = slice(first, None)
     err = position[after] - p_d[after]
-    dist = np.linalg.norm(err, axis=1)
-    est = np.linalg.norm(position_estimate[after] - position[after], axis=1)
-    vest = np.linalg.norm(velocity_estimate[after] - velocity[after], axis=1)
+    dist2 = np.einsum("ij,ij->i", err, err)
+    d = position_estimate[after] - position[after]
+    est2 = np.einsum("ij,ij->i", d, d)
+    d = velocity_estimate[after] - velocity[after]
+    vest2 = np.einsum("ij,ij->i", d, d)
     peak_u = float(np.max(np.abs(gradient))) if len(gradient) else 0.0
     return TrackingMetrics(
-        rms_error_m=float(np.sqrt(np.mean(dist**2))),
-        max_error_m=float(dist.max()),
-        rms_error_axis_m=[float(v) for v in np.sqrt(np.mean(err**2, axis=0))],
-        rms_estimation_error_m=float(np.sqrt(np.mean(est**2))),
-        rms_velocity_estimation_error_mps=float(np.sqrt(np.mean(vest**2))),
+        rms_error_m=float(np.sqrt(np.mean(dist2))),
+        max_error_m=float(np.sqrt(dist2.max())),
+        rms_error_axis_m=[float(v) for v in np.sqrt(np.mean(err * err, axis=0))],
+        rms_estimation_error_m=float(np.sqrt(np.mean(est2))),
+        rms_velocity_estimation_error_mps=float(np.sqrt(np.mean(vest2))),
         peak_gradient_Tpm=peak_u,
         peak_force_N=peak_u * force_per_gradient,
         saturated_fraction=float(np.mean(saturated)) if len(saturated) else 0.0,
         settle_time_s=float(settle_time),
         duration_s=float(t[-1] - t[0]),
+    )
+
+
+#: A robot whose surface is within this of the wall counts as touching it [m]: the contact model
+#: leaves it at zero clearance up to rounding.
+CONTACT_TOLERANCE_M = 1e-9
+
+
+@dataclass(frozen=True)
+class WallMetrics:
+    """How close the robot came to the vessel wall over a whole run.
+
+    Attributes
+    ----------
+    min_clearance_m : float
+        Smallest gap between the robot's surface and the wall [m] (0 in contact, negative if
+        the robot overlapped the wall, which the contact model prevents).
+    wall_contacts : int
+        Number of contacts: runs of consecutive samples within ``contact_tolerance_m``.
+    contact_time_s : float
+        Time spent in contact [s].
+    contact_fraction : float
+        Fraction of the run in contact.
+    contact_tolerance_m : float
+    """
+
+    min_clearance_m: float
+    wall_contacts: int
+    contact_time_s: float
+    contact_fraction: float
+    contact_tolerance_m: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def wall_metrics(
+    clearance: np.ndarray, dt: float, *, contact_tolerance: float = CONTACT_TOLERANCE_M
+) -> WallMetrics:
+    """:class:`WallMetrics` from the clearance [m] logged every ``dt`` seconds, shape (n,)."""
+    clearance = np.asarray(clearance, dtype=float).reshape(-1)
+    if clearance.size == 0:
+        raise ValueError("no clearance samples")
+    touching = clearance <= contact_tolerance
+    onsets = int(touching[0]) + int(np.count_nonzero(touching[1:] & ~touching[:-1]))
+    return WallMetrics(
+        min_clearance_m=float(clearance.min()),
+        wall_contacts=onsets,
+        contact_time_s=float(np.count_nonzero(touching) * dt),
+        contact_fraction=float(np.mean(touching)),
+        contact_tolerance_m=float(contact_tolerance),
     )

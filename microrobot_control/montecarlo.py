@@ -25,8 +25,10 @@ import numpy as np
 
 from .config import Robot, Scenario, config_path
 from .errors import MicrorobotError
+from .metrics import CONTACT_TOLERANCE_M
 
 START_OFFSET_M = 50e-6  # [m] robot start offset bound per axis
+REFERENCE_CLEARANCE_M = 20e-6  # [m] the reference keeps the nominal robot this far from the wall
 FORCE_TOLERANCE = 1e-9  # relative tolerance of the force-limit check
 
 # Per-run arrays, in the order of the worker's result tuples.
@@ -41,6 +43,8 @@ RUN_FIELDS = (
     "peak_gradient_Tpm",
     "saturated_fraction",
     "clearance_m",
+    "wall_contacts",
+    "contact_time_s",
 )
 
 
@@ -48,10 +52,10 @@ RUN_FIELDS = (
 class MonteCarloResult:
     """Per-run arrays (shape (runs,), ``offset_m`` (runs, 3)) and the settings of a campaign.
 
-    ``clearance_m`` is the smallest distance between the robot's centre and the vessel wall
-    over the whole logged trajectory (``-signed_distance``; positive in the lumen). The centre,
-    not the surface: the paper's 0.5 mm robot fills the phantom's 0.5 mm branch, so its surface
-    touches the wall there by construction.
+    The robot moves inside the vessel phantom with the scenario's wall model
+    (:mod:`microrobot_control.wall`). ``clearance_m`` is the smallest gap between the robot's
+    surface and the wall over the run (0 in contact); ``wall_contacts`` counts the contacts and
+    ``contact_time_s`` is the time spent touching the wall.
     """
 
     runs: int
@@ -70,6 +74,8 @@ class MonteCarloResult:
     peak_gradient_Tpm: np.ndarray
     saturated_fraction: np.ndarray
     clearance_m: np.ndarray
+    wall_contacts: np.ndarray
+    contact_time_s: np.ndarray
     wall_s: float = 0.0
     summary: dict = field(default_factory=dict)
 
@@ -80,14 +86,20 @@ class MonteCarloResult:
 
     @property
     def in_lumen(self) -> np.ndarray:
-        """The robot's centre stayed inside the vessel phantom for the whole run."""
-        return self.clearance_m > 0.0
+        """The robot never overlapped the wall (the contact model ensures it when enabled)."""
+        return self.clearance_m >= -CONTACT_TOLERANCE_M
+
+    @property
+    def without_contact(self) -> np.ndarray:
+        """The robot never touched the wall."""
+        return self.wall_contacts == 0
 
     def per_run(self) -> dict[str, list]:
         """Per-run values as JSON-ready lists."""
         out = {name: getattr(self, name).tolist() for name in RUN_FIELDS}
         out["within_force_limit"] = self.within_force_limit.tolist()
         out["in_lumen"] = self.in_lumen.tolist()
+        out["without_contact"] = self.without_contact.tolist()
         return out
 
     def as_dict(self) -> dict:
@@ -112,7 +124,9 @@ def summarize(result: MonteCarloResult) -> dict:
         "saturated_fraction_mean": float(np.mean(result.saturated_fraction)),
         "fraction_within_force_limit": float(np.mean(result.within_force_limit)),
         "fraction_in_lumen": float(np.mean(result.in_lumen)),
+        "fraction_without_contact": float(np.mean(result.without_contact)),
         "clearance_min_m": float(np.min(result.clearance_m)),
+        "contact_time_mean_s": float(np.mean(result.contact_time_s)),
         "wall_s": result.wall_s,
         "runs_per_minute": result.runs * 60.0 / result.wall_s if result.wall_s > 0 else math.inf,
     }
@@ -165,6 +179,18 @@ def _init_worker(robot, scenario, gains, phantom, duration, mismatch, seed, star
     from .reference import vessel_reference
     from .simulation import simulate
 
+    duration_s = duration or scenario.duration
+    # Out and back along the phantom from the injection point (not the offset start), as far as
+    # the nominal robot fits; the runs' robots differ in size.
+    reference = vessel_reference(
+        phantom,
+        VESSEL_BRANCH,
+        duration_s=duration_s,
+        rate_hz=scenario.sample_rate,
+        robot_radius=robot.radius,
+        clearance=REFERENCE_CLEARANCE_M,
+    )
+    n = int(round(duration_s * scenario.sample_rate))
     _CTX.update(
         robot=robot,
         scenario=scenario,
@@ -174,14 +200,9 @@ def _init_worker(robot, scenario, gains, phantom, duration, mismatch, seed, star
         mismatch=mismatch,
         seed=seed,
         start_offset=start_offset,
-        # Out and back along the phantom from the injection point (not the offset start), so
-        # that "stayed in the lumen" means something.
-        reference=vessel_reference(
-            phantom,
-            VESSEL_BRANCH,
-            duration_s=duration or scenario.duration,
-            rate_hz=scenario.sample_rate,
-        ),
+        reference=reference,
+        # Every run follows the same reference: sample it once per process.
+        reference_samples=reference.sample(np.arange(n) * scenario.dt),
     )
     # Compile (or load from numba's cache) the kernel once per process, before the first run.
     simulate(robot, scenario, gains, duration=scenario.settle_time + 10 * scenario.dt)
@@ -199,10 +220,12 @@ def _run_one(index: int) -> tuple:
         c["gains"],
         duration=c["duration"],
         reference=c["reference"],
+        reference_samples=c["reference_samples"],
         seed=draw.run_seed,
+        phantom=c["phantom"],
+        logs=False,
     )
     m = result.metrics
-    depth = float(np.max(c["phantom"].signed_distance(result.log.position)))
     return (
         draw.run_seed,
         draw.eta_factor,
@@ -213,7 +236,9 @@ def _run_one(index: int) -> tuple:
         m.max_error_m,
         m.peak_gradient_Tpm,
         m.saturated_fraction,
-        -depth,
+        result.wall.min_clearance_m,
+        result.wall.wall_contacts,
+        result.wall.contact_time_s,
     )
 
 
@@ -294,7 +319,7 @@ def run_montecarlo(
     wall = time.perf_counter() - start
     columns = list(zip(*(rows[i] for i in range(runs)), strict=True))
     arrays = {
-        name: np.array(col, dtype=np.int64 if name == "run_seed" else float)
+        name: np.array(col, dtype=np.int64 if name in ("run_seed", "wall_contacts") else float)
         for name, col in zip(RUN_FIELDS, columns, strict=True)
     }
     result = MonteCarloResult(
@@ -331,8 +356,10 @@ def format_summary(result: MonteCarloResult) -> str:
             f"  within the force limit       {s['fraction_within_force_limit'] * 100:.1f} % "
             "of runs (by construction: the controller clips at u_max, the coils at the true "
             "robot's F_max)",
-            f"  centre stayed in the lumen   {s['fraction_in_lumen'] * 100:.1f} % of runs "
-            f"(min clearance {_um(s['clearance_min_m'])})",
+            f"  stayed in the lumen          {s['fraction_in_lumen'] * 100:.1f} % of runs; "
+            f"never touched the wall {s['fraction_without_contact'] * 100:.1f} % "
+            f"(min clearance {_um(s['clearance_min_m'])}, "
+            f"mean contact time {s['contact_time_mean_s']:.2f} s)",
             f"  throughput                   {s['runs_per_minute']:.0f} runs/minute "
             f"({s['wall_s']:.1f} s wall)",
         ]

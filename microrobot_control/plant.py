@@ -7,11 +7,14 @@ with white Gaussian noise.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .config import Scenario
 from .kernels import plant_step
 from .model import plant_model, zoh
+from .wall import WallModel
 
 
 class ScenarioSignals:
@@ -41,13 +44,21 @@ class ScenarioSignals:
 
     def _extend(self, stop: int) -> None:
         s = self.scenario
-        while self._start + len(self._d) < stop:
-            holds = -(-self._block // self._hold)
-            d = self._rng_d.uniform(-1.0, 1.0, (holds, 3)) * s.uncertainty_bound
-            d = np.repeat(d, self._hold, axis=0)[: holds * self._hold]
-            n = self._rng_n.standard_normal((len(d), 3)) * s.noise_std
-            self._d = np.concatenate([self._d, d])
-            self._n = np.concatenate([self._n, n])
+        have = self._start + len(self._d)
+        if have >= stop:
+            return
+        # Whole blocks, drawn in one call: a stream drawn in one call or block by block gives
+        # the same samples, and one call (and one concatenation) is several times faster.
+        blocks = -(-(stop - have) // self._block)
+        holds = blocks * -(-self._block // self._hold)
+        d = self._rng_d.uniform(-1.0, 1.0, (holds, 3))
+        d *= s.uncertainty_bound
+        if self._hold > 1:
+            d = np.repeat(d, self._hold, axis=0)
+        n = self._rng_n.standard_normal((len(d), 3))
+        n *= s.noise_std
+        self._d = np.concatenate([self._d, d]) if len(self._d) else d
+        self._n = np.concatenate([self._n, n]) if len(self._n) else n
 
     def window(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
         """Disturbance ``w`` [m/s^2] and noise [m] for steps ``start..stop-1``, shape (n, 3)."""
@@ -75,6 +86,9 @@ class MicrorobotPlant:
     dt : float
         Sample period [s].
     position0, velocity0 : array_like, shape (3,)
+    wall : WallModel, optional
+        The vessel the robot moves in: wall contact after every step, and near-wall forces
+        added to the disturbance when the wall settings enable them.
     """
 
     def __init__(
@@ -85,6 +99,7 @@ class MicrorobotPlant:
         *,
         position0: np.ndarray = (0.0, 0.0, 0.0),
         velocity0: np.ndarray = (0.0, 0.0, 0.0),
+        wall: WallModel | None = None,
     ) -> None:
         A, B, _ = plant_model(a)
         Ad, Bd = zoh(A, B, dt)
@@ -94,6 +109,12 @@ class MicrorobotPlant:
         self.state = np.zeros((3, 2))
         self.state[:, 0] = np.asarray(position0, dtype=float).reshape(3)
         self.state[:, 1] = np.asarray(velocity0, dtype=float).reshape(3)
+        self.wall = wall
+        self.clearance = math.nan  # [m] after the last step (NaN without a vessel)
+        self.in_contact = False
+        if wall is not None:
+            wall.check_start(self.state[:, 0])
+            self.clearance = float(wall.clearance(self.state[:, 0].reshape(1, 3))[0])
 
     @property
     def position(self) -> np.ndarray:
@@ -107,10 +128,9 @@ class MicrorobotPlant:
 
     def step(self, gradient: np.ndarray, disturbance: np.ndarray) -> None:
         """Advance one period with the applied gradient [T/m] and disturbance [m/s^2] held."""
-        plant_step(
-            self.coef,
-            self.b,
-            self.state,
-            np.asarray(gradient, dtype=float).reshape(3),
-            np.asarray(disturbance, dtype=float).reshape(3),
-        )
+        w = np.asarray(disturbance, dtype=float).reshape(3)
+        if self.wall is not None:
+            w = w + self.wall.near_wall_acceleration(self.state)
+        plant_step(self.coef, self.b, self.state, np.asarray(gradient, dtype=float).reshape(3), w)
+        if self.wall is not None:
+            self.clearance, self.in_contact = self.wall.contact(self.state)

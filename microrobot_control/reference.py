@@ -144,10 +144,77 @@ class TrajectoryReference:
         )
 
 
-def vessel_reference(phantom, branch: str, *, duration_s: float, rate_hz: float):
-    """:class:`TrajectoryReference` out and back along ``phantom`` to the end of ``branch``."""
+def fitting_path(
+    points: np.ndarray,
+    radii: np.ndarray,
+    *,
+    robot_radius: float = 0.0,
+    clearance: float = 0.0,
+    spacing: float = 50e-6,
+) -> np.ndarray:
+    """The part of a centerline where a robot fits, resampled densely.
+
+    The path stops where the lumen radius first drops below ``robot_radius + clearance``
+    (interpolated linearly along the segment), since an operator does not drive a robot into a
+    vessel narrower than itself; it is then resampled every ``spacing`` or less, so that a
+    spline through it stays within a few micrometres of the polyline at its corners instead of
+    cutting them (with only the polyline's vertices a natural spline cut the 0.3 mm branch's
+    corner by 67 um, so that the desired point left the region where the robot fits).
+
+    Parameters
+    ----------
+    points : array_like, shape (m, 3)
+        Centerline [m], from the start outwards.
+    radii : array_like, shape (m,)
+        Lumen radius at each point [m].
+    robot_radius, clearance : float
+        The robot's radius and the gap to keep from the wall [m].
+    spacing : float
+        Largest distance between output points [m].
+
+    Returns
+    -------
+    ndarray, shape (k, 3)
+    """
+    points = np.asarray(points, dtype=float)
+    radii = np.asarray(radii, dtype=float)
+    need = robot_radius + clearance
+    if radii[0] < need:
+        raise ValueError(
+            f"the path starts in a lumen of radius {radii[0]:g} m, narrower than the robot's "
+            f"{robot_radius:g} m plus {clearance:g} m clearance"
+        )
+    kept = [points[0]]
+    for i in range(1, len(points)):
+        if radii[i] >= need:
+            kept.append(points[i])
+            continue
+        f = (radii[i - 1] - need) / (radii[i - 1] - radii[i])
+        kept.append(points[i - 1] + f * (points[i] - points[i - 1]))
+        break
+    out = [kept[0]]
+    for a, b in zip(kept[:-1], kept[1:], strict=True):
+        pieces = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        out.extend(a + (b - a) * (np.arange(1, pieces + 1)[:, None] / pieces))
+    return np.array(out)
+
+
+def vessel_reference(
+    phantom,
+    branch: str,
+    *,
+    duration_s: float,
+    rate_hz: float,
+    robot_radius: float = 0.0,
+    clearance: float = 0.0,
+):
+    """:class:`TrajectoryReference` out and back along ``phantom`` toward the end of
+    ``branch``, as far as a robot of ``robot_radius`` fits with ``clearance`` (see
+    :func:`fitting_path`)."""
     pause = min(5.0, duration_s / 6.0)
+    path = phantom.path_to(branch)
+    points = fitting_path(path.points, path.radii, robot_radius=robot_radius, clearance=clearance)
     t_ns, p, v, a = centerline_reference(
-        phantom.path_to(branch).points, duration_s=duration_s, rate_hz=rate_hz, pause_s=pause
+        points, duration_s=duration_s, rate_hz=rate_hz, pause_s=pause
     )
     return TrajectoryReference(t_ns, p, v, a)

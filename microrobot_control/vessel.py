@@ -186,6 +186,21 @@ class Phantom:
         rad = np.concatenate([self._ra, self._rb])[:, None]
         return (pts - rad).min(axis=0), (pts + rad).max(axis=0)
 
+    def geometry(self) -> dict[str, np.ndarray]:
+        """Per-segment arrays, in file order (copies): start ``a`` and end ``b`` (S, 3) [m],
+        ``unit`` axis (S, 3), ``length`` (S,) [m], radii ``ra`` and ``rb`` (S,) [m], and the
+        side wall's ``sin`` and ``cos`` (S,) of its slope against the axis."""
+        return {
+            "a": self._a.copy(),
+            "b": self._b.copy(),
+            "unit": self._unit.copy(),
+            "length": self._len.copy(),
+            "ra": self._ra.copy(),
+            "rb": self._rb.copy(),
+            "sin": self._sin.copy(),
+            "cos": self._cos.copy(),
+        }
+
     def path_to(self, branch: str) -> Centerline:
         """Centerline from the root's first point to the last point of `branch`.
 

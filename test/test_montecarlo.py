@@ -11,6 +11,7 @@ import pytest
 from microrobot_control.config import CONFIG_DIR
 from microrobot_control.errors import MicrorobotError
 from microrobot_control.montecarlo import (
+    REFERENCE_CLEARANCE_M,
     RUN_FIELDS,
     VESSEL_BRANCH,
     add_arguments,
@@ -87,15 +88,28 @@ def test_no_mismatch_no_offset_equals_simulate(robot, scenario, default_gains) -
     )
     run_seed = draw_run(3, 0, 0.0, 0.0).run_seed
     assert mc.run_seed[0] == run_seed
+    phantom = load_phantom(CONFIG_DIR / "vessel_phantom.yaml")
     reference = vessel_reference(
-        load_phantom(CONFIG_DIR / "vessel_phantom.yaml"),
+        phantom,
         VESSEL_BRANCH,
         duration_s=DURATION,
         rate_hz=scenario.sample_rate,
+        robot_radius=robot.radius,
+        clearance=REFERENCE_CLEARANCE_M,
     )
-    m = simulate(
-        robot, scenario, default_gains, duration=DURATION, seed=run_seed, reference=reference
-    ).metrics
+    result = simulate(
+        robot,
+        scenario,
+        default_gains,
+        duration=DURATION,
+        seed=run_seed,
+        reference=reference,
+        phantom=phantom,
+        logs=False,
+    )
+    m = result.metrics
+    assert mc.clearance_m[0] == result.wall.min_clearance_m
+    assert mc.wall_contacts[0] == result.wall.wall_contacts
     assert mc.rms_error_m[0] == m.rms_error_m
     assert mc.max_error_m[0] == m.max_error_m
     assert mc.peak_gradient_Tpm[0] == m.peak_gradient_Tpm
@@ -117,7 +131,9 @@ def test_force_limit_and_summary(two_workers, default_gains) -> None:
     lo = int(np.floor(pos))
     expected = rms[lo] + (pos - lo) * (rms[min(lo + 1, len(rms) - 1)] - rms[lo])
     assert s["rms_error_p95_m"] == pytest.approx(expected, rel=1e-12)
-    assert s["fraction_in_lumen"] == np.mean(r.clearance_m > 0)
+    assert s["fraction_in_lumen"] == np.mean(r.clearance_m >= -1e-9)
+    assert s["fraction_without_contact"] == np.mean(r.wall_contacts == 0)
+    assert np.all((r.wall_contacts == 0) == (r.contact_time_s == 0.0))
     assert s["clearance_min_m"] == np.min(r.clearance_m)
     assert s["runs_per_minute"] == pytest.approx(r.runs * 60 / r.wall_s)
     # the reference starts at the injection point, on the trunk's axis: the start is inside
