@@ -4,7 +4,8 @@
 plant_simulator:
   ros__parameters:
     robot_file: ""          # the simulated (true) robot
-    scenario_file: ""       # disturbances, noise, initial state, sample rate, seed
+    scenario_file: ""       # disturbances, noise, initial state, sample rate, seed, wall model
+    phantom_file: ""        # vessel phantom the robot moves in ("": free space, no wall)
     mode: lockstep          # lockstep | realtime
     seed: -1                # -1: the scenario's seed
     duration: 0.0           # [s] 0: until stopped (run_graph stops it when the bag ends)

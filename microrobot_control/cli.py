@@ -205,13 +205,17 @@ def cmd_report(args) -> int:
         raise MicrorobotError(f"--settle {args.settle:g} must not be negative")
     session = read_session(args.bag, require=REQUIRED)
     report = analyze(session, settle_s=args.settle)
+    phantom = None
+    if args.phantom != "none":
+        from .config import load_robot
+        from .report import with_wall_metrics
+        from .vessel import load_phantom
+
+        phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
+        robot = load_robot(args.robot or _default("robot.yaml"))
+        report = with_wall_metrics(report, phantom, robot.radius)
     print(format_report(report))
     if args.out:
-        phantom = None
-        if args.phantom != "none":
-            from .vessel import load_phantom
-
-            phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
         paths = write_figures(report, args.out, phantom=phantom)
         print(f"  wrote {len(paths)} figures into {args.out}")
     if args.json:
@@ -228,22 +232,33 @@ def cmd_make_reference_bag(args) -> int:
     if not args.duration > 0 or not args.rate > 0:
         raise MicrorobotError("--duration and --rate must be positive")
     if args.branch:
-        from .reference import centerline_reference
+        from .config import load_robot
+        from .reference import centerline_reference, fitting_path
         from .vessel import load_phantom
 
         phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
+        robot = load_robot(args.robot or _default("robot.yaml"))
         path = phantom.path_to(args.branch)
         try:
+            points = fitting_path(
+                path.points,
+                path.radii,
+                robot_radius=robot.radius,
+                clearance=args.clearance,
+                depth=lambda q: -phantom.signed_distance(q),
+            )
             t_ns, p, v, a = centerline_reference(
-                path.points, duration_s=args.duration, rate_hz=args.rate
+                points, duration_s=args.duration, rate_hz=args.rate
             )
         except ValueError as exc:
             raise MicrorobotError(str(exc)) from None
         generator = (
             f"microrobot_control.reference.centerline_reference along the phantom from its root "
-            f"to the end of {args.branch} and back (synthetic, not an operator)"
+            f"toward the end of {args.branch} and back, as far as the robot (radius "
+            f"{robot.radius:g} m) fits with {args.clearance:g} m clearance (synthetic, not an "
+            "operator)"
         )
-        how = f"--branch {args.branch}"
+        how = f"--branch {args.branch} --clearance {args.clearance:g}"
     else:
         t_ns, p, v, a = synthetic_reference(
             duration_s=args.duration, rate_hz=args.rate, seed=args.seed
@@ -336,8 +351,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--phantom",
         default=None,
-        help="vessel phantom drawn in the tracking figures (default: "
+        help="vessel phantom drawn in the tracking figures, and against which clearance and "
+        "wall contacts are reported when the robot started in its lumen (default: "
         "config/vessel_phantom.yaml; 'none' for no vessel)",
+    )
+    p.add_argument(
+        "--robot", default=None, help="robot file, for its radius (default: config/robot.yaml)"
     )
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
     p.add_argument(
@@ -362,6 +381,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--phantom", default=None, help="phantom for --branch (default: config/vessel_phantom.yaml)"
+    )
+    p.add_argument(
+        "--robot",
+        default=None,
+        help="robot for --branch, for its radius (default: config/robot.yaml)",
+    )
+    p.add_argument(
+        "--clearance",
+        type=float,
+        default=20e-6,
+        help="--branch: gap kept between the robot and the wall [m] (default 2e-5)",
     )
     p.set_defaults(func=cmd_make_reference_bag)
     p = sub.add_parser("compare", help="1D comparison: LMI designs vs GPC, PID, LQG (Sec. 4.1)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 
@@ -151,15 +153,21 @@ def fitting_path(
     robot_radius: float = 0.0,
     clearance: float = 0.0,
     spacing: float = 50e-6,
+    depth: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> np.ndarray:
     """The part of a centerline where a robot fits, resampled densely.
 
-    The path stops where the lumen radius first drops below ``robot_radius + clearance``
-    (interpolated linearly along the segment), since an operator does not drive a robot into a
-    vessel narrower than itself; it is then resampled every ``spacing`` or less, so that a
-    spline through it stays within a few micrometres of the polyline at its corners instead of
-    cutting them (with only the polyline's vertices a natural spline cut the 0.3 mm branch's
-    corner by 67 um, so that the desired point left the region where the robot fits).
+    The polyline is first resampled every ``spacing`` or less, so that a spline through it
+    stays within a few micrometres of the polyline at its corners instead of cutting them (with
+    only the polyline's vertices a natural spline cut the 0.3 mm branch's corner by 67 um, and
+    the desired point left the region where the robot fits). The path then stops where the
+    lumen's radius first drops below ``robot_radius + clearance`` (at the last sample before),
+    since an operator does not drive a robot into a vessel narrower than itself.
+
+    The lumen's radius along the path is ``depth(points)`` when given (for a phantom,
+    ``lambda p: -phantom.signed_distance(p)``: exact, also just past a bifurcation, where the
+    path's own ``radii`` carry the parent's radius onto the child's first segment), else the
+    ``radii`` interpolated linearly.
 
     Parameters
     ----------
@@ -171,6 +179,8 @@ def fitting_path(
         The robot's radius and the gap to keep from the wall [m].
     spacing : float
         Largest distance between output points [m].
+    depth : callable, optional
+        Lumen radius [m] at points (k, 3) -> (k,).
 
     Returns
     -------
@@ -178,25 +188,27 @@ def fitting_path(
     """
     points = np.asarray(points, dtype=float)
     radii = np.asarray(radii, dtype=float)
-    need = robot_radius + clearance
-    if radii[0] < need:
+    dense, dense_r = [points[:1]], [radii[:1]]
+    for i in range(len(points) - 1):
+        pieces = max(1, int(np.ceil(np.linalg.norm(points[i + 1] - points[i]) / spacing)))
+        f = np.arange(1, pieces + 1)[:, None] / pieces
+        dense.append(points[i] + f * (points[i + 1] - points[i]))
+        dense_r.append(radii[i] + f[:, 0] * (radii[i + 1] - radii[i]))
+    path = np.concatenate(dense)
+    room = (depth(path) if depth is not None else np.concatenate(dense_r)) - (
+        robot_radius + clearance
+    )
+    if room[0] < 0.0:
         raise ValueError(
-            f"the path starts in a lumen of radius {radii[0]:g} m, narrower than the robot's "
-            f"{robot_radius:g} m plus {clearance:g} m clearance"
+            f"the path starts in a lumen of radius {room[0] + robot_radius + clearance:g} m, "
+            f"narrower than the robot's {robot_radius:g} m plus {clearance:g} m clearance"
         )
-    kept = [points[0]]
-    for i in range(1, len(points)):
-        if radii[i] >= need:
-            kept.append(points[i])
-            continue
-        f = (radii[i - 1] - need) / (radii[i - 1] - radii[i])
-        kept.append(points[i - 1] + f * (points[i] - points[i - 1]))
-        break
-    out = [kept[0]]
-    for a, b in zip(kept[:-1], kept[1:], strict=True):
-        pieces = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
-        out.extend(a + (b - a) * (np.arange(1, pieces + 1)[:, None] / pieces))
-    return np.array(out)
+    short = np.flatnonzero(room < 0.0)
+    if len(short) == 0:
+        return path
+    # End on the last sample with room (within a spacing of the limit), not on an interpolated
+    # point: the radius is not linear along the path past a bifurcation.
+    return path[: int(short[0])]
 
 
 def vessel_reference(

@@ -14,12 +14,13 @@ saturated fraction and the latency cover the whole run.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from .bags import BagError, Session
+from .metrics import CONTACT_TOLERANCE_M, wall_metrics
 
 #: The topics a report needs.
 REQUIRED = (
@@ -66,6 +67,9 @@ class SessionMetrics:
         The settle time used.
     u_max_Tpm : float or None
         The gradient limit, when the session (diagnostics) or the caller told it.
+    wall : dict or None
+        :class:`~microrobot_control.metrics.WallMetrics` of the robot against a vessel phantom
+        over the whole run (see :func:`with_wall_metrics`), when the session ran inside one.
     """
 
     rms_error_m: float
@@ -86,6 +90,7 @@ class SessionMetrics:
     duration_s: float
     settle_time_s: float
     u_max_Tpm: float | None
+    wall: dict | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -300,6 +305,18 @@ def analyze(
     )
 
 
+def with_wall_metrics(report: SessionReport, phantom, robot_radius: float) -> SessionReport:
+    """The report with wall metrics (clearance, contacts) of a robot of ``robot_radius`` [m]
+    against ``phantom``, from the recorded ground truth, if the robot started inside the
+    phantom's lumen (a session in the vessel); unchanged otherwise (a free-space session)."""
+    clearance = -np.asarray(phantom.signed_distance(report.position)) - robot_radius
+    if clearance[0] < -CONTACT_TOLERANCE_M:
+        return report
+    dt = float(np.median(np.diff(report.t))) if len(report.t) > 1 else 0.0
+    wall = wall_metrics(clearance, dt).as_dict()
+    return replace(report, metrics=replace(report.metrics, wall=wall))
+
+
 # ---------------------------------------------------------------------------------------------
 # text
 
@@ -335,6 +352,13 @@ def format_report(report: SessionReport) -> str:
         f"steps): p50 {_ms(m.latency_p50_s)}, p99 {_ms(m.latency_p99_s)}, "
         f"max {_ms(m.latency_max_s)}",
     ]
+    if m.wall is not None:
+        w = m.wall
+        lines.append(
+            f"  vessel wall: min clearance {_length(w['min_clearance_m'])}, "
+            f"{w['wall_contacts']} contacts, {w['contact_time_s']:.3f} s in contact "
+            f"({w['contact_fraction'] * 100:.2f} % of the run)"
+        )
     if report.diagnostics:
         lines.append("  diagnostics (worst level over the run; last message):")
         width = max(len(d.name) for d in report.diagnostics)

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, Transform, Twist, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
@@ -30,6 +31,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+from visualization_msgs.msg import Marker, MarkerArray
 
 from microrobot_control.config import load_robot, load_scenario
 from microrobot_control.controller import TrackingController
@@ -40,6 +42,7 @@ from microrobot_control.nodes.observer import ObserverNode
 from microrobot_control.nodes.plant_simulator import PlantSimulator
 from microrobot_control.observer import LuenbergerObserver
 from microrobot_control.plant import MicrorobotPlant, ScenarioSignals
+from microrobot_control.vessel import load_phantom
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -561,6 +564,70 @@ def test_plant_lockstep_steps_and_retries(graph: Graph, scenario) -> None:
 
     applied.publish(vector_msg(MS, np.zeros(3)))
     assert graph.spin_until(lambda: stamped(truths, 2 * MS))
+
+
+def test_plant_in_the_phantom_latches_markers_and_holds_the_wall(graph: Graph, scenario) -> None:
+    phantom = load_phantom(CONFIG / "vessel_phantom.yaml")
+    truths = graph.inbox(Odometry, common.GROUND_TRUTH)
+    diagnostics = graph.inbox(DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS)
+    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    graph.add(
+        plant_node(
+            graph,
+            Parameter("phantom_file", Parameter.Type.STRING, str(CONFIG / "vessel_phantom.yaml")),
+        )
+    )
+    # A subscriber that joins late still gets the phantom (transient local, published once).
+    graph.spin_for(0.3)
+    markers = graph.inbox(MarkerArray, common.VESSEL_MARKERS, common.MARKERS_QOS)
+    assert graph.spin_until(lambda: len(markers) == 1)
+    array = markers[0].markers
+    assert array[0].action == Marker.DELETEALL
+    kinds = {m.ns: m.type for m in array[1:]}
+    assert kinds == {
+        "lumen": Marker.CYLINDER,
+        "joints": Marker.SPHERE,
+        "centerline": Marker.LINE_STRIP,
+        "labels": Marker.TEXT_VIEW_FACING,
+    }
+    assert all(m.header.frame_id == common.VESSEL_FRAME for m in array)
+    assert {m.text for m in array if m.ns == "labels"} == set(phantom.branches)
+    assert len({m.id for m in array}) == len(array)
+    joints = [m for m in array if m.ns == "joints"]
+    radii = np.concatenate([phantom.branch(b).radii for b in phantom.branches])
+    np.testing.assert_allclose(sorted(m.scale.x for m in joints), sorted(2 * radii))
+
+    # Full force along -y: the robot ends on the trunk's wall, never through it.
+    robot = load_robot(CONFIG / "robot.yaml")
+    graph.matched(applied)
+    push = np.array([0.0, -robot.u_max, 0.0])
+    for k in range(300):
+        assert graph.spin_until(lambda k=k: stamped(truths, k * MS)), k
+        applied.publish(vector_msg(k * MS, push))
+    assert graph.spin_until(lambda: stamped(truths, 300 * MS))
+    positions = np.array([vec3(m.pose.pose.position) for m in truths])
+    clearance = -phantom.signed_distance(positions) - robot.radius
+    assert clearance.min() >= -1e-12
+    assert clearance[-1] <= 1e-9  # resting on the wall
+    assert graph.spin_until(
+        lambda: any(
+            kv.key == "wall_contacts" and int(kv.value) >= 1
+            for d in diagnostics
+            for st in d.status
+            for kv in st.values
+        ),
+        timeout=3.0,
+    )
+
+
+def test_plant_refuses_a_start_outside_the_phantom(graph: Graph, tmp_path: Path) -> None:
+    narrow = tmp_path / "narrow.yaml"
+    narrow.write_text(
+        "frame: vessel\nsegments:\n  - name: tube\n    parent: null\n"
+        "    points: [[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]\n    radii: [1.0e-4, 1.0e-4]\n"
+    )
+    with pytest.raises(common.NodeConfigError, match="phantom_file: the robot .* does not fit"):
+        plant_node(graph, Parameter("phantom_file", Parameter.Type.STRING, str(narrow)))
 
 
 def test_plant_lockstep_refuses_sim_time(graph: Graph) -> None:

@@ -17,7 +17,8 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 from microrobot_control import bags, cli
 from microrobot_control.bags import BagError, RawBagWriter
-from microrobot_control.report import FIGURES, analyze
+from microrobot_control.report import FIGURES, analyze, with_wall_metrics
+from microrobot_control.vessel import load_phantom
 
 DT = 1_000_000  # 1 kHz [ns]
 N = 2000  # steps: 2 s
@@ -262,3 +263,47 @@ def test_make_reference_bag_command(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert np.array_equal(track.t_ns, t) and np.array_equal(track.p, p)
     assert cli.main(args) == 2
     assert "exists already" in capsys.readouterr().err
+
+
+def _tube_along_the_session(tmp_path: Path, radius: float) -> Path:
+    """A straight tube on the session's reference line, a little longer than the session."""
+    p0, v = _reference(0.0)
+    u = v / np.linalg.norm(v)
+    a, b = p0 - 1e-3 * u, p0 + v * (N * DT * 1e-9) + 1e-3 * u
+    path = tmp_path / "tube.yaml"
+    path.write_text(
+        "frame: vessel\nsegments:\n  - name: tube\n    parent: null\n"
+        f"    points: [{a.tolist()}, {b.tolist()}]\n    radii: [{radius!r}, {radius!r}]\n"
+    )
+    return path
+
+
+def test_wall_metrics_of_a_session_in_a_tube(
+    session_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    robot_radius = 2.5e-4
+    _, v = _reference(0.0)
+    u = v / np.linalg.norm(v)
+    # Off the axis by the part of OFFSET + 1 mm (first half second) normal to the line.
+    off = OFFSET + np.array([1e-3, 0.0, 0.0])
+    early = float(np.linalg.norm(off - np.dot(off, u) * u))
+    late = float(np.linalg.norm(OFFSET - np.dot(OFFSET, u) * u))
+    js = tmp_path / "m.json"
+    roomy = _tube_along_the_session(tmp_path, robot_radius + early + 1e-4)
+    assert cli.main(["report", str(session_bag), "--phantom", str(roomy), "--json", str(js)]) == 0
+    wall = json.loads(js.read_text())["wall"]
+    assert wall["wall_contacts"] == 0 and wall["contact_time_s"] == 0.0
+    assert wall["min_clearance_m"] == pytest.approx(1e-4, abs=1e-9)
+    assert "vessel wall: min clearance 100.00 um, 0 contacts" in capsys.readouterr().out
+    # A tube the robot fills exactly while it is off by 1 mm: one contact of half a second.
+    snug = _tube_along_the_session(tmp_path, robot_radius + early)
+    report = analyze(bags.read_session(session_bag), settle_s=1.0)
+    phantom = load_phantom(snug)
+    wall = with_wall_metrics(report, phantom, robot_radius).metrics.wall
+    assert wall["wall_contacts"] == 1
+    assert wall["contact_time_s"] == pytest.approx(0.5, abs=2e-3)
+    assert wall["min_clearance_m"] == pytest.approx(0.0, abs=1e-9)
+    assert late < early
+    # A session that did not start in the lumen gets no wall metrics.
+    narrow = _tube_along_the_session(tmp_path, robot_radius)
+    assert with_wall_metrics(report, load_phantom(narrow), robot_radius).metrics.wall is None

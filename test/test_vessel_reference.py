@@ -7,7 +7,7 @@ import pytest
 
 from microrobot_control.bags import read_reference
 from microrobot_control.cli import main
-from microrobot_control.config import CONFIG_DIR
+from microrobot_control.config import CONFIG_DIR, load_robot
 from microrobot_control.reference import centerline_reference
 from microrobot_control.vessel import load_phantom
 
@@ -36,10 +36,22 @@ def test_out_and_back_inside_the_lumen_smooth_and_at_rest(phantom):
     assert np.all(np.diff(t_ns) == 1_000_000)
 
 
-def test_bundled_vessel_bag_is_inside_the_phantom(phantom):
+def test_bundled_vessel_bag_keeps_the_robot_clear_of_the_wall(phantom):
+    robot = load_robot(CONFIG_DIR / "robot.yaml")
     track = read_reference(REPO / "bags" / "vessel_left_up_b_60s")
     assert len(track.t_ns) == 60_000
-    assert np.all(phantom.signed_distance(track.p) < -200e-6)
+    clearance = -phantom.signed_distance(track.p) - robot.radius
+    assert 20e-6 - 1e-6 <= clearance.min() <= 21e-6  # --clearance 2e-5, at the far end
+
+
+def test_make_reference_bag_clearance_option(tmp_path, phantom):
+    out = tmp_path / "b"
+    args = ["make-reference-bag", "--out", str(out), "--duration", "12", "--branch", "left_up_b"]
+    assert main([*args, "--clearance", "5e-5"]) == 0
+    clearance = -phantom.signed_distance(read_reference(out).p) - 2.5e-4
+    assert 5e-5 - 1e-6 <= clearance.min() <= 5e-5 + 2e-6
+    # The robot does not fit anywhere with a clearance of a millimetre: one line, exit 2.
+    assert main([*args[:2], str(tmp_path / "c"), *args[3:], "--clearance", "1e-3"]) == 2
 
 
 def test_unknown_branch_is_one_line(tmp_path, capsys):

@@ -217,6 +217,8 @@ def test_fitting_path_stops_where_the_robot_no_longer_fits() -> None:
     radii = np.array([0.4 * MM, 0.3 * MM, 0.2 * MM])
     path = fitting_path(points, radii, robot_radius=0.2 * MM, clearance=0.05 * MM, spacing=0.1 * MM)
     np.testing.assert_allclose(path[-1], [1.5 * MM, 0, 0], atol=1e-15)  # radius 0.25 mm there
+    short = fitting_path(points, radii, robot_radius=0.2 * MM, clearance=0.062 * MM)
+    np.testing.assert_allclose(short[-1], [1.35 * MM, 0, 0], atol=1e-15)  # last with room
     assert np.all(np.diff(path[:, 0]) <= 0.1 * MM + 1e-15)
     full = fitting_path(points, radii, spacing=0.1 * MM)
     np.testing.assert_allclose(full[-1], points[-1])

@@ -3,9 +3,10 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     command: microrobot make-reference-bag --out DIR --duration 60 --rate 1000 
-      --branch left_up_b
+      --branch left_up_b --clearance 2e-05
     generator: microrobot_control.reference.centerline_reference along the 
-      phantom from its root to the end of left_up_b and back (synthetic, not an 
+      phantom from its root toward the end of left_up_b and back, as far as the 
+      robot (radius 0.00025 m) fits with 2e-05 m clearance (synthetic, not an 
       operator)
   duration:
     nanoseconds: 59999000000

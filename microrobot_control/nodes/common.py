@@ -61,6 +61,9 @@ DIAGNOSTICS = "diagnostics"
 FALCON_POSE = "falcon/pose"
 FALCON_BUTTONS = "falcon/buttons"
 FALCON_FORCE_COMMAND = "falcon/force_command"
+#: The vessel phantom for RViz (plant_simulator with a phantom); not recorded: the phantom file
+#: is the record.
+VESSEL_MARKERS = "vessel/markers"
 
 #: Every topic of DESIGN.md's table with its message type, as rosbag2 spells it.
 TOPIC_TYPES: dict[str, str] = {
@@ -104,6 +107,8 @@ REFERENCE_INPUT_QOS = _reliable(2000, transient_local=False)
 #: latency); compatible with every reliable publisher.
 LATEST_QOS = _reliable(1, transient_local=False)
 CLOCK_QOS = _reliable(10, transient_local=False)
+#: Latched: RViz started at any time gets the phantom.
+MARKERS_QOS = _reliable(1, transient_local=True)
 DIAGNOSTICS_QOS = _reliable(10, transient_local=False)
 
 EXIT_CONFIG = 2

@@ -13,6 +13,11 @@ and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
   plant with the latest applied gradient (zero when it is older than ``gradient_timeout``) and
   publishes the measurement stamped with the wall clock.
 
+With ``phantom_file`` the robot moves inside that vessel phantom: the wall contact and, if the
+scenario's ``wall`` settings enable them, the near-wall forces (:mod:`microrobot_control.wall`);
+the phantom is published once, latched, on ``vessel/markers`` for RViz, and diagnostics report
+the clearance and the wall contacts.
+
 Diagnostics report steps, rate, and the wall-time latency from publishing a measurement to
 receiving the applied gradient that answers it.
 """
@@ -27,11 +32,16 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from visualization_msgs.msg import MarkerArray
 
 from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
+from ..metrics import CONTACT_TOLERANCE_M
 from ..plant import MicrorobotPlant, ScenarioSignals
+from ..vessel import load_phantom
+from ..wall import WallModel
 from . import common
+from .vessel_markers import phantom_markers
 
 
 class PlantSimulator(Node):
@@ -103,6 +113,12 @@ class PlantSimulator(Node):
             low=1e-4,
             high=10.0,
         )
+        phantom_file = common.declare_str(
+            self,
+            "phantom_file",
+            "",
+            "vessel phantom YAML the robot moves in ('' = free space, no wall)",
+        )
         if self.get_parameter("use_sim_time").value and self.mode == "lockstep":
             raise common.NodeConfigError(
                 "the lock-step plant is the clock: run it with use_sim_time false"
@@ -110,14 +126,23 @@ class PlantSimulator(Node):
         try:
             robot = load_robot(robot_file or config_path("robot.yaml"))
             self.scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
+            self.phantom = load_phantom(phantom_file) if phantom_file else None
         except MicrorobotError as exc:
             raise common.NodeConfigError(str(exc)) from None
         sc = self.scenario
         self.dt_ns = round(sc.dt * 1e9)
         self.clock_every = max(1, round(clock_period / sc.dt)) if clock_period > 0 else 1
-        self.plant = MicrorobotPlant(
-            robot.a, robot.b, sc.dt, position0=sc.position0, velocity0=sc.velocity0
-        )
+        wall = WallModel(self.phantom, robot, sc.wall) if self.phantom is not None else None
+        try:
+            self.plant = MicrorobotPlant(
+                robot.a, robot.b, sc.dt, position0=sc.position0, velocity0=sc.velocity0, wall=wall
+            )
+        except ValueError as exc:  # the robot does not fit in the phantom where it starts
+            raise common.NodeConfigError(f"phantom_file: {exc}") from None
+        self.min_clearance = self.plant.clearance
+        self.contacts = 0
+        self.contact_steps = 0
+        self.touching = False
         self.signals = ScenarioSignals(sc, seed=None if seed < 0 else seed)
         self.block = 1000
         self.k = 0
@@ -137,6 +162,15 @@ class PlantSimulator(Node):
             if self.mode == "lockstep"
             else None
         )
+        if self.phantom is not None:
+            self.markers_pub = common.make_publisher(
+                self, MarkerArray, common.VESSEL_MARKERS, common.MARKERS_QOS
+            )
+            self.markers_pub.publish(
+                phantom_markers(
+                    self.phantom, stamp=common.ns_to_stamp(0), frame_id=common.VESSEL_FRAME
+                )
+            )
         common.make_subscription(
             self,
             Vector3Stamped,
@@ -210,6 +244,13 @@ class PlantSimulator(Node):
         w, _ = self._signals()
         self.plant.step(u, w)
         self.k += 1
+        if self.phantom is not None:
+            self.min_clearance = min(self.min_clearance, self.plant.clearance)
+            touching = self.plant.clearance <= CONTACT_TOLERANCE_M
+            if touching:
+                self.contact_steps += 1
+                self.contacts += 0 if self.touching else 1
+            self.touching = touching
 
     def graph_ready(self, now: float) -> bool:
         """Enough subscribers on measured_position, and ``start_delay`` since they matched."""
@@ -312,10 +353,20 @@ class PlantSimulator(Node):
             )
         if self.mode == "realtime":
             values.update(on_time=self.on_time, late=self.late)
-        self.latencies = []
+        level = common.OK
         waiting = not self.started
         message = "waiting for subscribers" if waiting else "stepping"
-        self.diag_pub.publish(common.diagnostics_message(self, common.OK, message, values))
+        if self.phantom is not None:
+            values.update(
+                clearance_um=round(self.plant.clearance * 1e6, 3),
+                min_clearance_um=round(self.min_clearance * 1e6, 3),
+                wall_contacts=self.contacts,
+                contact_time_s=round(self.contact_steps * self.scenario.dt, 3),
+            )
+            if self.touching:
+                level, message = common.WARN, "robot against the vessel wall"
+        self.latencies = []
+        self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:
