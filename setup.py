@@ -62,6 +62,7 @@ setup(
         "numba",
         "pyftdi",
         "magpylib",
+        "threadpoolctl",
     ],
     extras_require={
         "test": ["pytest", "ruff", "colcon-common-extensions"],

@@ -195,14 +195,15 @@ def wall_query(seg, p0, p1, p2, normal):
     n_seg = seg.shape[0]
     if n_seg == 0:
         return np.inf
-    # Start from the segment whose bounding ball is nearest: usually the answer.
+    # Start from the segment the point is deepest in by its bounding ball (|p - mid|^2 - reach^2,
+    # no square root): usually the answer, so that the others are culled.
     first = 0
     first_bound = np.inf
     for s in range(n_seg):
         m0 = p0 - seg[s, 14]
         m1 = p1 - seg[s, 15]
         m2 = p2 - seg[s, 16]
-        bound = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2) - seg[s, SEG_REACH]
+        bound = m0 * m0 + m1 * m1 + m2 * m2 - seg[s, SEG_REACH] * seg[s, SEG_REACH]
         if bound < first_bound:
             first_bound = bound
             first = s

@@ -176,8 +176,14 @@ _CTX: dict = {}
 
 
 def _init_worker(robot, scenario, gains, phantom, duration, mismatch, seed, start_offset) -> None:
+    from threadpoolctl import threadpool_limits
+
     from .reference import vessel_reference
     from .simulation import simulate
+
+    # One BLAS thread per worker: the runs' small LAPACK calls (discretisation, Ackermann) on
+    # OpenBLAS's default pool of one spinning thread per core made two workers slower than one.
+    _CTX["blas_limit"] = threadpool_limits(limits=1)
 
     duration_s = duration or scenario.duration
     # Out and back along the phantom from the injection point (not the offset start), as far as
@@ -411,7 +417,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, required=True, help="number of runs (>= 1)")
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     p.add_argument(
-        "--duration", type=float, default=10.0, help="seconds per run (default 10; 60 = scenario)"
+        "--duration",
+        type=float,
+        default=None,
+        help="seconds per run (default: the scenario's, 60 s)",
     )
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument(
