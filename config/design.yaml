@@ -10,12 +10,16 @@ observer:
   mu: 2500.0            # [1/s] decay rate of V_o = e^T Po e: every pole left of -1250 1/s
   pole_limit: 10000.0   # [1/s] no observer pole faster (bounds the gain and the noise it passes)
 controller:
-  # z = Cz X~ with Cz = diag(position, velocity, integral): position error in mm (1e3 per m) and
-  # its integral weighted so that slow disturbances (the sinusoids of w) are rejected.
+  # z = Cz X~ with Cz = diag(position, velocity, integral): position error in units of 1/3 um
+  # (3e3 per m) and its integral weighted so that slow disturbances (the sinusoids of w) are
+  # rejected. Chosen by the rule every baseline of `microrobot compare` is tuned by: the lowest
+  # RMS error on the 1D case (seed 0) without saturation, over alpha in {40, 80, 120, 160},
+  # pole_limit in {200, 400, 800}, position in {1e3, 3e3}, integral in {1e5, 3e5, 1e6}
+  # (3.67 um; the former 1e3 / 3e5 gave 3.79 um). It also lowers the 3D error from 6.56 to 6.39 um.
   performance_weights:
-    position: 1.0e3     # [1/m]
+    position: 3.0e3     # [1/m]
     velocity: 0.0       # [s/m]
-    integral: 3.0e5     # [1/(m s)]
+    integral: 1.0e6     # [1/(m s)]
   lambda_: [1.0, 1.0, 2.0]   # attenuation imposed, z per (m/s^2); --minimize-lambda finds the least
   alpha: 80.0           # [1/s] decay rate: every closed-loop pole left of -80 1/s
   pole_limit: 400.0     # [1/s] no closed-loop pole faster (vision noise)

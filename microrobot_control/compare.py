@@ -33,7 +33,9 @@ The controllers
     :class:`TrackingController`.
 ``lmi_min_lambda``
     The default weighted design (config/design.yaml) at the smallest feasible attenuation
-    (``minimize_lambda=True``), with the same two classes.
+    (``minimize_lambda=True``), with the same two classes. Its weights and pole targets were
+    chosen by the baselines' rule (lowest RMS here, seed 0, without saturation, over a small
+    grid; see config/design.yaml).
 ``gpc``
     Textbook GPC (Clarke, Mohtadi, Tuffs 1987), :class:`GPC`: CARIMA model
     ``A(q^-1) y(t) = B(q^-1) u(t-1) + xi(t) / Delta`` from the zero-order-hold discretisation

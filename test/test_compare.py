@@ -50,14 +50,14 @@ def test_lmi_min_lambda_no_overshoot(result):
 
 
 def test_lmi_min_lambda_against_the_baselines(result):
-    # Measured, not wished: with every baseline tuned by the same rule (lowest RMS within the
-    # force limit) a textbook GPC that knows the reference ahead, PID and LQG all land within
-    # a few percent of the default LMI design on this 1D case, and the paper's unweighted
-    # formulation is orders of magnitude behind. Assert that, not a ranking the numbers do not
-    # support.
+    # Every controller tuned by the same rule (lowest RMS on this case within the force limit,
+    # over a small grid of its own settings): the LMI design beats GPC and PID; LQR on the same
+    # observer stays a little ahead (the LMI's attenuation objective is not the RMS error). The
+    # paper's unweighted formulation is orders of magnitude behind.
     c = result["controllers"]
-    best = min(c[name]["rms_error_m"] for name in ("gpc", "pid", "lqg"))
-    assert c["lmi_min_lambda"]["rms_error_m"] < 1.1 * best
+    assert c["lmi_min_lambda"]["rms_error_m"] < c["gpc"]["rms_error_m"]
+    assert c["lmi_min_lambda"]["rms_error_m"] < c["pid"]["rms_error_m"]
+    assert c["lmi_min_lambda"]["rms_error_m"] < 1.05 * c["lqg"]["rms_error_m"]
     assert c["lmi_paper_lambda"]["rms_error_m"] > 100 * c["lmi_min_lambda"]["rms_error_m"]
 
 
