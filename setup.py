@@ -15,6 +15,7 @@ NODE_SCRIPTS: list[str] = [
     "coil_driver = microrobot_control.nodes.coil_driver:main",
     "bag_player = microrobot_control.nodes.bag_player:main",
     "bag_recorder = microrobot_control.nodes.bag_recorder:main",
+    "falcon_joystick = microrobot_control.nodes.falcon_joystick:main",
 ]
 
 CONSOLE_SCRIPTS: list[str] = [
@@ -45,6 +46,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", _files("config/*.yaml")),
+        (f"share/{package_name}/udev", _files("udev/*.rules")),
         *_tree("bags"),
     ],
     python_requires=">=3.11,<3.13",

@@ -37,6 +37,7 @@ Pure numpy; no ROS.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -356,6 +357,36 @@ class SyntheticOperator:
 
     def __call__(self, t: Any) -> np.ndarray:
         return self.hand(t)
+
+    def sampled_hand(self, *, rate_hz: float = 1000.0, tail_s: float = 1.0):
+        """`hand` precomputed every ``1 / rate_hz`` over the script (plus ``tail_s``) and
+        interpolated linearly: a scalar callable t -> (x, y, z) [m] for the 1 kHz host loop,
+        where the vectorised `hand` costs more than the rest of a cycle. Held at the ends.
+        The error is below the tremor's second derivative times dt^2 / 8 (about 0.5 nm at the
+        default tremor and 1 kHz)."""
+        if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
+        dt = 1.0 / rate_hz
+        n = int(math.ceil((self.duration + tail_s) / dt)) + 1
+        table = [tuple(map(float, row)) for row in self.hand(np.arange(n) * dt)]
+        last = n - 1
+
+        def hand(t: float) -> tuple[float, float, float]:
+            x = t * rate_hz
+            if not x > 0.0:  # also NaN
+                return table[0]
+            k = int(x)
+            if k >= last:
+                return table[last]
+            f = x - k
+            a, b = table[k], table[k + 1]
+            return (
+                a[0] + f * (b[0] - a[0]),
+                a[1] + f * (b[1] - a[1]),
+                a[2] + f * (b[2] - a[2]),
+            )
+
+        return hand
 
     def buttons(self, t: Any) -> Any:
         """Grip buttons at times `t` [s]: the clutch bitmask while pressed, else 0.

@@ -139,6 +139,32 @@ def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     assert moved.max() > 20e-6
 
 
+def test_falcon_session_through_the_whole_graph(tmp_path):
+    # The emulated Falcon and its scripted operator as the reference source, in real time, with
+    # the robot in the phantom. Asserted: what holds under any load (the rate is reported).
+    proc = run_graph(
+        "--falcon",
+        "--duration",
+        "8",
+        "--phantom",
+        REPO / "config" / "vessel_phantom.yaml",
+        "--out",
+        tmp_path / "falcon",
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "emulated Falcon toward left_up_b" in proc.stdout
+    session = read_session(tmp_path / "falcon" / "bag")
+    ref = session.reference.stamp_ns
+    assert len(ref) > 8 * 200  # streamed at hundreds of Hz at least, about 1 kHz when quiet
+    assert np.all(np.diff(ref) > 0)
+    assert any(t.endswith("falcon/pose") and n > 50 for t, n in session.counts.items())
+    # the plant stepped with the applied gradients and its robot followed the reference
+    applied = session.applied_gradient.stamp_ns
+    assert np.isin(applied, session.measured_position.stamp_ns).mean() > 0.95
+    metrics = json.loads((tmp_path / "falcon" / "metrics.json").read_text())
+    assert metrics["wall"] is not None and metrics["wall"]["min_clearance_m"] >= -1e-9
+
+
 def test_bad_bags_are_one_line_errors(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()

@@ -24,12 +24,13 @@ import pytest
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped, Transform, Twist, Vector3Stamped
+from geometry_msgs.msg import PointStamped, PoseStamped, Transform, Twist, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Joy
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -38,6 +39,7 @@ from microrobot_control.controller import TrackingController
 from microrobot_control.nodes import common
 from microrobot_control.nodes.coil_driver import CoilDriver
 from microrobot_control.nodes.controller import ControllerNode
+from microrobot_control.nodes.falcon_joystick import FalconJoystick
 from microrobot_control.nodes.observer import ObserverNode
 from microrobot_control.nodes.plant_simulator import PlantSimulator
 from microrobot_control.observer import LuenbergerObserver
@@ -667,3 +669,67 @@ def test_bad_configuration_exits_2(
     assert len(lines) == 1, result.stderr
     assert lines[0].startswith(f"{node}: error:")
     assert named in lines[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# falcon_joystick (emulated Falcon, scripted operator)
+
+
+def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(graph: Graph) -> None:
+    references = graph.inbox(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    poses = graph.inbox(PoseStamped, common.FALCON_POSE, common.INPUT_QOS)
+    buttons = graph.inbox(Joy, common.FALCON_BUTTONS, common.INPUT_QOS)
+    diagnostics = graph.inbox(DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS)
+    node = graph.add(
+        FalconJoystick(
+            context=graph.ctx,
+            parameter_overrides=[
+                Parameter("emulated_unplug_at", Parameter.Type.DOUBLE, 1.5),
+                Parameter("emulated_unplug_for", Parameter.Type.DOUBLE, 0.6),
+                Parameter("retry_period", Parameter.Type.DOUBLE, 0.1),
+                Parameter("duration", Parameter.Type.DOUBLE, 3.5),
+            ],
+        )
+    )
+    assert graph.spin_until(lambda: node.done, timeout=20.0)
+    assert len(poses) > 100 and len(buttons) > 100
+    assert all(m.header.frame_id == common.FALCON_FRAME for m in poses[:10])
+    assert all(len(b.buttons) == 4 for b in buttons[:10])
+    p = np.array([vec3(m.points[0].transforms[0].translation) for m in references])
+    v = np.array([vec3(m.points[0].velocities[0].linear) for m in references])
+    a = np.array([vec3(m.points[0].accelerations[0].linear) for m in references])
+    t = np.array([stamp_ns(m) for m in references]) * 1e-9
+    assert np.all(np.diff(t) > 0)
+    # Bounded by the filter's limits (from the force limit), smooth, and it starts at the robot.
+    assert np.linalg.norm(v, axis=1).max() <= node.filter.v_max * (1 + 1e-9)
+    assert np.linalg.norm(a, axis=1).max() <= node.filter.a_max * (1 + 1e-9)
+    np.testing.assert_allclose(p[0], load_scenario(CONFIG / "scenario_paper.yaml").position0)
+    assert np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) < 1e-4
+    # Unplugged from 1.5 to about 2.1 s: the reference kept coming, held, and slowed to rest.
+    gap = (t > t[0] + 1.55) & (t < t[0] + 2.05)
+    assert gap.sum() > 50
+    speed = np.linalg.norm(v[gap], axis=1)
+    assert speed[-1] <= speed[0] + 1e-12
+    assert node.count["lost"] == 1 and node.count["reconnects"] == 1
+
+    def said(message: str) -> bool:
+        return any(message in st.message for d in diagnostics for st in d.status)
+
+    assert said("device lost: emulated device unplugged")
+    assert any(
+        kv.key == "rate_hz" and float(kv.value) > 100.0
+        for d in diagnostics
+        for st in d.status
+        for kv in st.values
+    )
+
+
+def test_falcon_joystick_without_firmware_file_for_a_real_device(graph: Graph, tmp_path) -> None:
+    with pytest.raises(common.NodeConfigError, match="firmware_file: .*no such file"):
+        FalconJoystick(
+            context=graph.ctx,
+            parameter_overrides=[
+                Parameter("device", Parameter.Type.STRING, "falcon"),
+                Parameter("firmware_file", Parameter.Type.STRING, str(tmp_path / "none.bin")),
+            ],
+        )

@@ -36,12 +36,18 @@ def test_out_and_back_inside_the_lumen_smooth_and_at_rest(phantom):
     assert np.all(np.diff(t_ns) == 1_000_000)
 
 
-def test_bundled_vessel_bag_keeps_the_robot_clear_of_the_wall(phantom):
+@pytest.mark.parametrize(
+    ("name", "clearance"), [("falcon_left_up_b_60s", 20e-6), ("falcon_right_b_60s", 20e-6)]
+)
+def test_bundled_falcon_sessions_keep_the_robot_clear_of_the_wall(phantom, name, clearance):
     robot = load_robot(CONFIG_DIR / "robot.yaml")
-    track = read_reference(REPO / "bags" / "vessel_left_up_b_60s")
-    assert len(track.t_ns) == 60_000
-    clearance = -phantom.signed_distance(track.p) - robot.radius
-    assert 20e-6 - 1e-6 <= clearance.min() <= 21e-6  # --clearance 2e-5, at the far end
+    track = read_reference(REPO / "bags" / name)
+    duration = (track.t_ns[-1] - track.t_ns[0]) * 1e-9
+    assert duration > 59.0 and len(track.t_ns) > 50 * duration  # recorded near 1 kHz
+    gap = -phantom.signed_distance(track.p) - robot.radius
+    assert gap.min() >= clearance - 1e-6  # the operator's path, filtered, where the robot fits
+    np.testing.assert_allclose(track.p[0], [1e-3, 1e-3, 2.5e-3], atol=1e-12)  # the injection point
+    np.testing.assert_allclose(track.p[-1], track.p[0], atol=2e-6)  # and back, tremor aside
 
 
 def test_make_reference_bag_clearance_option(tmp_path, phantom):

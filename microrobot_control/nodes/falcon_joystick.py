@@ -1,0 +1,656 @@
+"""Node ``falcon_joystick``: the operator's Novint Falcon as the source of the reference.
+
+Runs the Falcon's host loop at ``rate_hz`` (wall time; 1 kHz by default): one command packet
+out, one status packet in per cycle (:class:`microrobot_control.falcon.FalconDevice`). The grip
+position is mapped into the vessel (:class:`~microrobot_control.joystick.WorkspaceMapping`:
+scale, offset, clutch button to re-index, dead-band) and smoothed by the third-order reference
+filter (:class:`~microrobot_control.reference_filter.ReferenceFilter`), whose velocity and
+acceleration bounds follow from the force limit. Publishes ``reference`` (p_d, p_d', p_d''),
+``falcon/pose`` (grip, frame ``falcon``), ``falcon/buttons`` and ``diagnostics`` (achieved
+rate, homing, device state, haptic force).
+
+The force on the grip is the haptic guidance (:class:`~microrobot_control.haptics.HapticGuidance`:
+a spring toward the centerline as the desired point nears the wall, and a cue of the robot's
+tracking lag from ``state_estimate``) plus ``falcon/force_command`` from outside (clamped to
+``max_force``, ignored once older than ``force_timeout``). No force before the Falcon is homed.
+
+``device: emulated`` replaces the USB device by the byte-level emulator, whose grip is moved by
+the scripted synthetic operator (:class:`~microrobot_control.synthetic_operator.SyntheticOperator`)
+in wall time. ``device: falcon`` opens a real Falcon over pyftdi and uploads ``firmware_file``
+(the user's copy of Novint's firmware; never shipped here) if the firmware is not running.
+
+Loss of the device (unplugged, timeouts, USB errors): the reference is held and brought to rest
+smoothly by the filter, diagnostics report the fault, and the connection is retried every
+``retry_period``; no traceback. Before the first homed sample the reference is the filter's
+start, ``start_position`` (the robot's injection point): the desired point then moves from the
+robot to the grip's mapped point within the filter's bounds, never by a jump.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, PoseStamped, Transform, Twist, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import Joy
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+from ..config import config_path, load_robot, load_scenario
+from ..errors import MicrorobotError
+from ..falcon import EmulatedFalcon, FalconDevice, FalconError, HomingState
+from ..haptics import HapticGuidance, HapticSettings
+from ..joystick import CENTER_BUTTON, WorkspaceMapping
+from ..reference_filter import ReferenceFilter, bounds_from_force_limit
+from ..synthetic_operator import SyntheticOperator
+from ..vessel import load_phantom
+from . import common
+
+FALCON_BUTTONS = 4  # the grip's four buttons, bits 0-3 of the status packet
+
+
+class FalconJoystick(Node):
+    def __init__(self, **kwargs) -> None:
+        # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
+        super().__init__("falcon_joystick", **kwargs)
+        self.exit_status = 0
+        self.done = False
+        self.device_kind = common.declare_str(
+            self, "device", "emulated", "the Falcon to use", choices=("falcon", "emulated")
+        )
+        self.firmware_file = common.declare_str(
+            self,
+            "firmware_file",
+            "",
+            "Novint firmware to upload when it is not running (the user's own copy; "
+            "'' = expect it loaded)",
+        )
+        self.usb_index = common.declare_int(
+            self, "usb_index", 0, "which Falcon when several are plugged in", low=0, high=15
+        )
+        self.rate_hz = common.declare_float(
+            self,
+            "rate_hz",
+            1000.0,
+            "host loop rate [Hz] (one packet each way per cycle)",
+            low=10.0,
+            high=2000.0,
+        )
+        self.duration = common.declare_float(
+            self,
+            "duration",
+            0.0,
+            "stop after this much wall time [s] (0: never)",
+            low=0.0,
+            high=1e7,
+        )
+        phantom_file = common.declare_str(
+            self, "phantom_file", "", "vessel phantom ('' = config/vessel_phantom.yaml)"
+        )
+        robot_file = common.declare_str(
+            self, "robot_file", "", "robot: radius and force limit ('' = config/robot.yaml)"
+        )
+        scenario_file = common.declare_str(
+            self,
+            "scenario_file",
+            "",
+            "scenario: start position and gravity ('' = config/scenario_paper.yaml)",
+        )
+        scale = common.declare_float(
+            self,
+            "scale",
+            0.0,
+            "vessel metres per grip metre (0: fit the Falcon workspace to the phantom)",
+            low=0.0,
+            high=10.0,
+        )
+        deadband = common.declare_float(
+            self,
+            "deadband",
+            0.0,
+            "backlash dead-band radius of the grip [m] (0: none)",
+            low=0.0,
+            high=0.01,
+        )
+        clutch_button = common.declare_int(
+            self,
+            "clutch_button",
+            CENTER_BUTTON,
+            "bitmask of the grip buttons that hold the clutch (0: no clutch)",
+            low=0,
+            high=15,
+        )
+        bandwidth_hz = common.declare_float(
+            self,
+            "filter_bandwidth_hz",
+            1.5,
+            "reference filter triple pole [Hz] (tremor at 8-12 Hz is attenuated 160-520x "
+            "at 1.5 Hz)",
+            low=0.05,
+            high=50.0,
+        )
+        v_max = common.declare_float(
+            self,
+            "v_max",
+            0.0,
+            "bound on |p_d'| [m/s] (0: from the force limit)",
+            low=0.0,
+            high=1.0,
+        )
+        a_max = common.declare_float(
+            self,
+            "a_max",
+            0.0,
+            "bound on |p_d''| [m/s^2] (0: from the force limit)",
+            low=0.0,
+            high=100.0,
+        )
+        self.haptics_on = common.declare_bool(
+            self, "haptics", True, "haptic guidance (wall spring, lag cue) on the grip"
+        )
+        margin = common.declare_float(
+            self,
+            "guidance_margin",
+            100e-6,
+            "robot-to-wall clearance below which the wall spring pushes [m]",
+            low=0.0,
+            high=0.01,
+        )
+        stiffness = common.declare_float(
+            self,
+            "wall_stiffness",
+            1000.0,
+            "wall spring [N/m of grip travel]",
+            low=0.0,
+            high=1e5,
+        )
+        lag_gain = common.declare_float(
+            self,
+            "lag_gain",
+            1000.0,
+            "tracking-lag cue [N per m of vessel lag]",
+            low=0.0,
+            high=1e6,
+        )
+        self.max_force = common.declare_float(
+            self, "max_force", 2.0, "hard bound on the grip force [N]", low=0.0, high=9.0
+        )
+        self.force_timeout = common.declare_float(
+            self,
+            "force_timeout",
+            0.05,
+            "falcon/force_command older than this [s] is ignored",
+            low=1e-3,
+            high=10.0,
+        )
+        self.estimate_timeout = common.declare_float(
+            self,
+            "estimate_timeout",
+            0.1,
+            "state_estimate older than this [s] gives no lag cue",
+            low=1e-3,
+            high=10.0,
+        )
+        self.retry_period = common.declare_float(
+            self,
+            "retry_period",
+            1.0,
+            "reconnect to a lost Falcon every [s]",
+            low=0.05,
+            high=60.0,
+        )
+        self.index_on_start = common.declare_bool(
+            self,
+            "index_on_start",
+            False,
+            "re-index at the first homed sample so the grip maps to start_position",
+        )
+        branch = common.declare_str(
+            self, "operator_branch", "left_up_b", "emulated: the synthetic operator's target"
+        )
+        operator_seed = common.declare_int(
+            self, "operator_seed", 0, "emulated: seed of the operator's tremor", low=0
+        )
+        operator_duration = common.declare_float(
+            self,
+            "operator_duration",
+            60.0,
+            "emulated: length of the scripted session [s]",
+            low=5.0,
+            high=3600.0,
+        )
+        tremor = common.declare_float(
+            self,
+            "tremor_amplitude",
+            1e-4,
+            "emulated: tremor amplitude at the grip [m]",
+            low=0.0,
+            high=0.005,
+        )
+        self.grip_every = common.declare_int(
+            self,
+            "grip_publish_every",
+            10,
+            "publish falcon/pose and falcon/buttons every this many cycles (monitoring; "
+            "1 = every cycle)",
+            low=1,
+            high=1000,
+        )
+        self.min_subscribers = common.declare_int(
+            self,
+            "min_subscribers",
+            0,
+            "start streaming once reference has this many subscribers",
+            low=0,
+            high=100,
+        )
+        self.wait_for_plant = common.declare_bool(
+            self,
+            "wait_for_plant",
+            False,
+            "start streaming once measured_position flows (the plant is stepping)",
+        )
+        self.unplug_at = common.declare_float(
+            self,
+            "emulated_unplug_at",
+            0.0,
+            "emulated: unplug the device this long after start [s] (0: never; for tests)",
+            low=0.0,
+            high=1e6,
+        )
+        self.unplug_for = common.declare_float(
+            self,
+            "emulated_unplug_for",
+            1.0,
+            "emulated: how long it stays unplugged [s]",
+            low=0.0,
+            high=1e6,
+        )
+        try:
+            self.phantom = load_phantom(phantom_file or config_path("vessel_phantom.yaml"))
+            robot = load_robot(robot_file or config_path("robot.yaml"))
+            scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
+        except MicrorobotError as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        if self.device_kind == "falcon" and self.firmware_file:
+            if not Path(self.firmware_file).is_file():
+                raise common.NodeConfigError(
+                    f"firmware_file: {self.firmware_file}: no such file (supply your own copy "
+                    "of the Novint firmware)"
+                )
+        try:
+            if scale > 0.0:
+                lower, upper = self.phantom.bounds()
+                self.mapping = WorkspaceMapping(
+                    scale=scale,
+                    vessel_center=(lower + upper) / 2,
+                    deadband=deadband,
+                    clutch_button=clutch_button,
+                )
+            else:
+                self.mapping = WorkspaceMapping.fit_to_phantom(
+                    self.phantom, deadband=deadband, clutch_button=clutch_button
+                )
+            bandwidth = 2.0 * math.pi * bandwidth_hz
+            bounds = bounds_from_force_limit(
+                robot,
+                gravity=scenario.gravity,
+                disturbance=scenario.disturbance_bound,
+                bandwidth=bandwidth,
+            )
+            self.filter = ReferenceFilter(
+                dt=1.0 / self.rate_hz,
+                bandwidth=bandwidth,
+                v_max=v_max or bounds.v_max,
+                a_max=a_max or bounds.a_max,
+                initial=scenario.position0,
+            )
+            self.guidance = HapticGuidance(
+                self.phantom,
+                self.mapping,
+                robot.radius,
+                HapticSettings(
+                    guidance_margin=margin,
+                    wall_stiffness=stiffness,
+                    lag_gain=lag_gain,
+                    max_force=self.max_force,
+                    period=1.0 / self.rate_hz,
+                ),
+            )
+            self.operator = (
+                SyntheticOperator(
+                    self.phantom,
+                    self.mapping,
+                    branch,
+                    duration_s=operator_duration,
+                    tremor_amplitude=tremor,
+                    seed=operator_seed,
+                    robot_radius=robot.radius,
+                )
+                if self.device_kind == "emulated"
+                else None
+            )
+        except (ValueError, MicrorobotError) as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        self.start_position = np.asarray(scenario.position0, dtype=float)
+        if self.operator is not None:
+            self.hand = self.operator.sampled_hand(rate_hz=1000.0)
+
+        self.ref_pub = common.make_publisher(
+            self, MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS
+        )
+        self.pose_pub = common.make_publisher(
+            self, PoseStamped, common.FALCON_POSE, common.INPUT_QOS
+        )
+        self.buttons_pub = common.make_publisher(self, Joy, common.FALCON_BUTTONS, common.INPUT_QOS)
+        self.diag_pub = common.make_publisher(
+            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        )
+        common.make_subscription(
+            self, WrenchStamped, common.FALCON_FORCE_COMMAND, self.on_force, common.LATEST_QOS
+        )
+        common.make_subscription(
+            self, Odometry, common.STATE_ESTIMATE, self.on_estimate, common.LATEST_QOS
+        )
+        self.plant_seen = False
+        if self.wait_for_plant:
+            self.plant_sub = common.make_subscription(
+                self,
+                PointStamped,
+                common.MEASURED_POSITION,
+                self.on_measurement,
+                common.LATEST_QOS,
+            )
+        self.external_force: tuple[float, np.ndarray] | None = None
+        self.robot_estimate: tuple[float, np.ndarray] | None = None
+        self.device: FalconDevice | None = None
+        self.fault = ""
+        self.next_retry = 0.0
+        self.started_wall = time.monotonic()
+        self.unplugged_until: float | None = None
+        self.force = np.zeros(3)
+        self.last_grip: np.ndarray | None = None
+        self.engaged = False
+        self.last_buttons = 0
+        self._ref_msg: MultiDOFJointTrajectory | None = None
+        self.count = {"cycles": 0, "lost": 0, "reconnects": 0, "held": 0, "overruns": 0}
+        self.rate_window = (time.monotonic(), 0)
+        self.ready = False
+        # The host loop runs in a thread of its own on absolute deadlines, as a USB driver's
+        # loop would: an rclpy wall timer at 1 ms reached about 920 Hz here. The executor keeps
+        # the subscriptions and the diagnostics timer.
+        self.stop_loop = threading.Event()
+        self.loop = threading.Thread(target=self.run_loop, name="falcon_loop", daemon=True)
+        self.loop.start()
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.get_logger().info(
+            f"falcon joystick ready: {self.device_kind}, {self.rate_hz:g} Hz, scale "
+            f"{self.mapping.scale:.4g}, filter {bandwidth_hz:g} Hz, |v| <= "
+            f"{self.filter.v_max * 1e3:.3g} mm/s, |a| <= {self.filter.a_max * 1e3:.3g} mm/s^2"
+        )
+
+    # -- the device ------------------------------------------------------------------------------
+    def _new_device(self) -> FalconDevice:
+        if self.device_kind == "emulated":
+            emulator = EmulatedFalcon(
+                hand=self.hand,
+                buttons=self.operator.buttons,
+                # The operator's script runs on wall time from the start of streaming.
+                clock=lambda: time.monotonic() - self.started_wall,
+                firmware_loaded=not self.firmware_file,
+            )
+            return FalconDevice(emulator)
+        return FalconDevice.usb(index=self.usb_index)
+
+    def connect(self) -> None:
+        """Open the device (and load the firmware if needed); on failure, retry later."""
+        now = time.monotonic()
+        self.next_retry = now + self.retry_period
+        if self.unplugged_until is not None and now < self.unplugged_until:
+            self.lose("emulated device unplugged")
+            return
+        device = None
+        try:
+            device = self._new_device()
+            device.open()
+            if not device.firmware_running():
+                if not self.firmware_file:
+                    raise FalconError(
+                        "the Falcon's firmware is not running: set firmware_file to your copy "
+                        "of the Novint firmware"
+                    )
+                report = device.load_firmware(self.firmware_file)
+                self.get_logger().info(
+                    f"firmware loaded: {report.bytes_sent} bytes, {report.attempts} attempt(s)"
+                )
+        except FalconError as exc:
+            if device is not None:
+                device.close()
+            self.lose(str(exc))
+            return
+        if self.count["lost"]:
+            self.count["reconnects"] += 1
+            self.get_logger().info("Falcon reconnected")
+        self.device = device
+        self.engaged = False
+        self.fault = ""
+        self.guidance.reset()
+
+    def lose(self, why: str) -> None:
+        if self.device is not None:
+            self.device.close()
+            self.device = None
+        if why != self.fault:
+            self.count["lost"] += 1
+            self.get_logger().error(f"Falcon lost: {why}; holding the reference, retrying")
+        self.fault = why
+
+    # -- inputs ----------------------------------------------------------------------------------
+    def on_force(self, msg: WrenchStamped) -> None:
+        f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
+        if np.all(np.isfinite(f)):
+            self.external_force = (time.monotonic(), f)
+
+    def on_measurement(self, msg: PointStamped) -> None:
+        self.plant_seen = True
+
+    def on_estimate(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        position = np.array([p.x, p.y, p.z])
+        if np.all(np.isfinite(position)):
+            self.robot_estimate = (time.monotonic(), position)
+
+    # -- the loop --------------------------------------------------------------------------------
+    def run_loop(self) -> None:
+        period = 1.0 / self.rate_hz
+        deadline = time.monotonic()
+        while not self.stop_loop.is_set() and not self.done:
+            try:
+                self.tick()
+            except Exception as exc:  # noqa: BLE001 - the loop must not die silently
+                self.get_logger().error(f"falcon loop stopped: {exc}")
+                self.exit_status = 1
+                self.done = True
+                return
+            deadline += period
+            wait = deadline - time.monotonic()
+            if wait > 0.0:
+                time.sleep(wait)
+            elif wait < -20 * period:  # far behind (a stall): restart the schedule, no burst
+                self.count["overruns"] += 1
+                deadline = time.monotonic()
+
+    def tick(self) -> None:
+        now = time.monotonic()
+        if not self.ready:
+            if self.ref_pub.get_subscription_count() < self.min_subscribers:
+                return
+            if self.wait_for_plant and not self.plant_seen:
+                return
+            self.ready = True
+            self.started_wall = now
+            self.get_logger().info("streaming")
+            self.connect()
+        elapsed = now - self.started_wall
+        if self.duration > 0.0 and elapsed >= self.duration:
+            self.done = True
+            return
+        if (
+            self.device_kind == "emulated"
+            and self.unplug_at > 0.0
+            and self.unplugged_until is None
+            and elapsed >= self.unplug_at
+        ):
+            self.unplugged_until = now + self.unplug_for
+            self.lose("emulated device unplugged")
+        stamp = self.get_clock().now().nanoseconds
+        if self.device is None:
+            if now >= self.next_retry:
+                self.connect()
+            self.hold(stamp)
+            return
+        try:
+            state = self.device.cycle(self.force)
+        except FalconError as exc:
+            self.lose(str(exc))
+            self.hold(stamp)
+            return
+        self.count["cycles"] += 1
+        grip = np.asarray(state.position, dtype=float)
+        if self.count["cycles"] % self.grip_every == 0 or state.buttons != self.last_buttons:
+            self.publish_grip(stamp, grip, state.buttons)
+        self.last_buttons = state.buttons
+        if not state.is_homed or not np.all(np.isfinite(grip)):
+            self.force = np.zeros(3)
+            self.hold(stamp)
+            return
+        if not self.engaged:
+            self.engaged = True
+            self.filter.reset(self.filter.state[0])  # from where the reference was, at rest
+            if self.index_on_start:
+                self.mapping.index(grip, self.start_position)
+        target = self.mapping.update(grip, state.buttons)
+        p, v, a = self.filter.step(target)
+        self.publish_reference(stamp, p, v, a)
+        self.force = self.grip_force(p, target, grip, now)
+
+    def hold(self, stamp: int) -> None:
+        """No usable grip: the filter brings the reference to rest where it is heading."""
+        p, v, a = self.filter.hold()
+        self.count["held"] += 1
+        self.last_grip = None
+        self.publish_reference(stamp, p, v, a)
+
+    def grip_force(self, p_d, target, grip, now: float) -> np.ndarray:
+        velocity = None
+        if self.last_grip is not None:
+            velocity = (grip - self.last_grip) * self.rate_hz
+        self.last_grip = grip
+        force = np.zeros(3)
+        if self.haptics_on:
+            robot = None
+            if (
+                self.robot_estimate is not None
+                and now - self.robot_estimate[0] <= self.estimate_timeout
+            ):
+                robot = self.robot_estimate[1]
+            force = self.guidance.force(p_d, velocity, robot, p_guide=target)
+        if self.external_force is not None and now - self.external_force[0] <= self.force_timeout:
+            force = force + self.external_force[1]
+        norm = float(np.linalg.norm(force))
+        if not math.isfinite(norm):
+            return np.zeros(3)
+        if norm > self.max_force:
+            force = force * (self.max_force / norm)
+        return force
+
+    # -- outputs ---------------------------------------------------------------------------------
+    def publish_reference(self, stamp: int, p, v, a) -> None:
+        # One message, refilled every cycle: building it anew cost a tenth of the 1 ms cycle.
+        msg = self._ref_msg
+        if msg is None:
+            msg = MultiDOFJointTrajectory()
+            msg.header.frame_id = common.VESSEL_FRAME
+            point = MultiDOFJointTrajectoryPoint()
+            point.transforms = [Transform()]
+            point.transforms[0].rotation.w = 1.0
+            point.velocities = [Twist()]
+            point.accelerations = [Twist()]
+            msg.points = [point]
+            self._ref_msg = msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        point = msg.points[0]
+        t, vel, acc = (
+            point.transforms[0].translation,
+            point.velocities[0].linear,
+            point.accelerations[0].linear,
+        )
+        t.x, t.y, t.z = float(p[0]), float(p[1]), float(p[2])
+        vel.x, vel.y, vel.z = float(v[0]), float(v[1]), float(v[2])
+        acc.x, acc.y, acc.z = float(a[0]), float(a[1]), float(a[2])
+        self.ref_pub.publish(msg)
+
+    def publish_grip(self, stamp: int, grip: np.ndarray, buttons: int) -> None:
+        pose = PoseStamped()
+        pose.header.stamp = common.ns_to_stamp(stamp)
+        pose.header.frame_id = common.FALCON_FRAME
+        if np.all(np.isfinite(grip)):
+            pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
+                float(x) for x in grip
+            )
+        pose.pose.orientation.w = 1.0
+        self.pose_pub.publish(pose)
+        joy = Joy()
+        joy.header = pose.header
+        joy.buttons = [int(buttons >> i & 1) for i in range(FALCON_BUTTONS)]
+        self.buttons_pub.publish(joy)
+
+    def on_shutdown(self) -> None:
+        """Leave the grip free: stop the loop, zero torque, then close the device."""
+        self.stop_loop.set()
+        if self.loop.is_alive():
+            self.loop.join(timeout=1.0)
+        if self.device is not None:
+            self.device.close()
+            self.device = None
+        self.get_logger().info("falcon joystick stopped: zero force sent")
+
+    def publish_diagnostics(self) -> None:
+        t0, k0 = self.rate_window
+        now = time.monotonic()
+        rate = (self.count["cycles"] - k0) / max(now - t0, 1e-9)
+        self.rate_window = (now, self.count["cycles"])
+        homing = self.device.homing.value if self.device is not None else "no device"
+        values = dict(
+            self.count,
+            rate_hz=round(rate, 1),
+            target_rate_hz=self.rate_hz,
+            homing=homing,
+            force_N=round(float(np.linalg.norm(self.force)), 4),
+            clutched=self.mapping.clutched,
+            filter_limited_steps=self.filter.limited_steps,
+        )
+        if not self.ready:
+            level, message = common.OK, "waiting for the graph"
+        elif self.fault:
+            level, message = common.ERROR, f"device lost: {self.fault}"
+        elif self.device is not None and self.device.homing is not HomingState.HOMED:
+            level, message = common.WARN, "homing: move the grip through its range"
+        elif rate < 0.9 * self.rate_hz:
+            level, message = common.WARN, f"loop at {rate:.0f} Hz of {self.rate_hz:g}"
+        else:
+            level, message = common.OK, "streaming"
+        self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run(FalconJoystick, "falcon_joystick", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
