@@ -180,6 +180,45 @@ def test_player_sim_mode_follows_clock_with_lookahead(ctx, tmp_path: Path) -> No
         probe.destroy_node()
 
 
+def test_player_sim_mode_bridges_gaps_longer_than_the_lookahead(ctx, tmp_path: Path) -> None:
+    # Samples 100 ms apart, look-ahead 50 ms: the next sample past the horizon still goes out,
+    # or a controller interpolating at t would wait for it forever (a recorded host-loop stall).
+    path, t, _ = make_reference_bag(tmp_path / "gaps", 10, 5_000_000_000, 100_000_000)
+    player = BagPlayer(
+        context=ctx,
+        parameter_overrides=[
+            Parameter("bag", value=str(path)),
+            Parameter("start_time", value=2.0),
+            Parameter("lookahead", value=0.05),
+            Parameter("linger", value=0.0),
+        ],
+    )
+    probe = Probe(ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(player)
+    executor.add_node(probe)
+    try:
+        assert spin_until(
+            executor,
+            lambda: (
+                probe.clock_pub.get_subscription_count() >= 1
+                and probe.ref_sub.get_publisher_count() >= 1
+            ),
+        )
+        probe.tick(2_000_000_000)  # horizon 2.05 s: 2.0 s, and 2.1 s beyond it
+        assert spin_until(executor, lambda: len(probe.references) >= 2)
+        spin_for(executor, 0.3)
+        assert [s for s, _ in probe.references] == [2_000_000_000, 2_100_000_000]
+        probe.tick(2_060_000_000)  # horizon 2.11 s: 2.2 s goes out
+        assert spin_until(executor, lambda: len(probe.references) >= 3)
+        spin_for(executor, 0.2)
+        assert len(probe.references) == 3
+    finally:
+        executor.shutdown()
+        player.destroy_node()
+        probe.destroy_node()
+
+
 def test_player_wall_mode_stamps_with_node_clock(ctx, tmp_path: Path) -> None:
     path, t, p = make_reference_bag(tmp_path / "ref", 20, 0, 10_000_000)
     player = BagPlayer(

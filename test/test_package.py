@@ -18,7 +18,7 @@ import setuptools
 REPO = Path(__file__).resolve().parents[1]
 PKG = "microrobot_control"
 # What a colcon build of the package needs from the source tree (bags are large and optional).
-SOURCE_ITEMS = ("package.xml", "setup.py", "setup.cfg", "resource", PKG, "config")
+SOURCE_ITEMS = ("package.xml", "setup.py", "setup.cfg", "resource", PKG, "config", "udev")
 INTERFACE_KINDS = ("msg", "srv", "action")
 
 
@@ -159,3 +159,4 @@ def test_colcon_build_installs_ros_layout(tmp_path: Path, monkeypatch: pytest.Mo
     yamls = sorted(p.name for p in (REPO / "config").glob("*.yaml"))
     missing = [name for name in yamls if not (share / "config" / name).is_file()]
     assert not missing, f"config files not installed in {share / 'config'}: {missing}"
+    assert (share / "udev" / "99-novint-falcon.rules").is_file()

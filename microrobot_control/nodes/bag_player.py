@@ -7,9 +7,10 @@ its stamp changed, and published).
 
 * ``mode: sim`` (default, lock-step): the player follows ``/clock`` (its own subscription,
   reliable, :data:`common.CLOCK_QOS`; it does not use its node clock) and publishes every
-  sample whose re-stamped time is at most the latest clock + ``lookahead``, so the controller
-  always has the sample of the step it is computing. ``lookahead`` must exceed the interval
-  at which the plant publishes ``/clock`` (its ``clock_period``).
+  sample whose re-stamped time is at most the latest clock + ``lookahead``, and on through the
+  first reference sample beyond that, so the controller always has a sample at or after the
+  step it is computing, however far apart the recorded samples are. ``lookahead`` must exceed
+  the interval at which the plant publishes ``/clock`` (its ``clock_period``).
 * ``mode: wall``: sample k goes out ``(t_k - t_0) / rate`` seconds (steady clock) after the
   start, stamped with the node's clock at that moment (``use_sim_time`` as the node is given).
   The start (in both modes) is immediate, or once ``reference`` has ``min_subscribers``
@@ -151,6 +152,7 @@ class BagPlayer(Node):
             self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
         )
         self.next = 0  # index of the next sample to publish
+        self.reference_ns = -(2**63)  # re-stamped time of the last reference sample published
         self.sent = dict.fromkeys(self.counts, 0)
         self.clock_ns: int | None = None
         self.finished_at: float | None = None  # time.monotonic() when the replay ended
@@ -202,8 +204,17 @@ class BagPlayer(Node):
         ):
             return  # hold the first samples until the subscribers matched (the plant retries)
         horizon = self.clock_ns + self.lookahead_ns
-        while self.next < len(self.samples) and self.samples[self.next].t_ns <= horizon:
-            self._publish(self.samples[self.next], stamp_now=False)
+        # Everything up to the horizon, and on through the first reference sample past it: in
+        # a recorded session two samples can lie further apart than the look-ahead (a 55 ms
+        # stall of the host loop in a Falcon session), and the controller, which interpolates,
+        # would wait for a sample the player holds back: lock-step would stall.
+        while self.next < len(self.samples):
+            sample = self.samples[self.next]
+            if sample.t_ns > horizon and self.reference_ns >= horizon:
+                break
+            self._publish(sample, stamp_now=False)
+            if sample.topic == common.REFERENCE:
+                self.reference_ns = sample.t_ns
             self.next += 1
         self._end_if_finished(self.clock_ns)
 
