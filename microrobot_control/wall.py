@@ -129,6 +129,12 @@ class WallModel:
         params[WALL_KAPPA] = 1.0 / settings.debye_length
         self.params = params
         self._normal = np.zeros(3)
+        # Compile (or load) the kernels now, at construction: a first call inside a real-time
+        # loop would stall it for the seconds numba takes.
+        probe = np.zeros((3, 2))
+        probe[:, 0] = self.segments[0, 0:3] if len(self.segments) else 0.0
+        near_wall_acceleration_c(self.segments, self.params, probe, self._normal, np.zeros(3))
+        wall_contact_c(self.segments, self.params, probe.copy(), self._normal)
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Gap between the robot's surface and the wall [m] with its centre at ``points``

@@ -145,7 +145,7 @@ def test_falcon_session_through_the_whole_graph(tmp_path):
     proc = run_graph(
         "--falcon",
         "--duration",
-        "8",
+        "15",
         "--phantom",
         REPO / "config" / "vessel_phantom.yaml",
         "--out",
@@ -155,7 +155,7 @@ def test_falcon_session_through_the_whole_graph(tmp_path):
     assert "emulated Falcon toward left_up_b" in proc.stdout
     session = read_session(tmp_path / "falcon" / "bag")
     ref = session.reference.stamp_ns
-    assert len(ref) > 8 * 200  # streamed at hundreds of Hz at least, about 1 kHz when quiet
+    assert len(ref) > 15 * 200  # streamed at hundreds of Hz at least, about 1 kHz when quiet
     assert np.all(np.diff(ref) > 0)
     assert any(t.endswith("falcon/pose") and n > 50 for t, n in session.counts.items())
     # the plant stepped with the applied gradients and its robot followed the reference
