@@ -7,13 +7,16 @@ with a controller decay rate, tuned for real tracking under the force limit and 
 
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .config import AXES, Robot, Scenario, _Reader, load_yaml
-from .errors import ConfigError
+from .errors import ConfigError, SynthesisError
 from .gains import AxisGains, Gains
 
 
@@ -160,6 +163,52 @@ class SynthesisReport:
     u_bar_max: np.ndarray
 
 
+_SMALLEST = re.compile(r"smallest feasible lambda is [0-9.eE+-]+")
+
+
+def _design_axis(
+    robot: Robot, settings: DesignSettings, u_bar_max: np.ndarray, i: int, obs: Any, lambda_
+) -> tuple[Any, AxisGains, float]:
+    """Controller of axis ``i`` (``lambda_`` None: minimised), retried with larger strictness
+    margins until the SI result passes the numpy check: solver tolerances can eat a small
+    margin where Xc is large (weak designs). Returns the design, its gains and solver time."""
+    from .certificates import controller_checks
+    from .synthesis import design_controller
+
+    name = AXES[i]
+    spent = 0.0
+    for margin in (1.0e-7, 1.0e-5, 1.0e-3, 1.0e-1):
+        ctl = design_controller(
+            robot.a,
+            Cz=settings.Cz[i],
+            X0=settings.initial_error[i],
+            u_bar_max=float(u_bar_max[i]),
+            lambda_=None if lambda_ is None else float(lambda_),
+            alpha=float(settings.alpha[i]),
+            pole_limit=None
+            if settings.controller_pole_limit is None
+            else float(settings.controller_pole_limit[i]),
+            margin=margin,
+            axis=name,
+        )
+        spent += ctl.solve_time
+        axis_gains = AxisGains(
+            K=ctl.K,
+            lambda_=ctl.lambda_,
+            Xc=ctl.Xc,
+            Cz=ctl.Cz,
+            X0=ctl.X0,
+            u_bar_max=ctl.u_bar_max,
+            alpha=ctl.alpha,
+            L=obs.L,
+            mu=obs.mu,
+            Po=obs.Po,
+        )
+        if all(c.ok for c in controller_checks(name, axis_gains, robot.a)):
+            break
+    return ctl, axis_gains, spent
+
+
 def synthesize(
     robot: Robot,
     scenario: Scenario,
@@ -172,8 +221,7 @@ def synthesize(
     With ``minimize_lambda`` the attenuation is minimised under the input bound instead of
     imposed. The result is not yet verified: see :func:`certificates.verify_gains`.
     """
-    from .certificates import controller_checks
-    from .synthesis import design_controller, design_observer
+    from .synthesis import design_observer
 
     u_bar_max = settings.u_bar_max(robot, scenario)
     axes = []
@@ -188,37 +236,23 @@ def synthesize(
             else float(settings.observer_pole_limit[i]),
             axis=name,
         )
-        # Solver tolerances can eat a small strictness margin where Xc is large (weak designs):
-        # retry with larger margins until the SI result passes the numpy check.
-        for margin in (1.0e-7, 1.0e-5, 1.0e-3, 1.0e-1):
-            ctl = design_controller(
-                robot.a,
-                Cz=settings.Cz[i],
-                X0=settings.initial_error[i],
-                u_bar_max=float(u_bar_max[i]),
-                lambda_=None if minimize_lambda else float(settings.lambda_[i]),
-                alpha=float(settings.alpha[i]),
-                pole_limit=None
-                if settings.controller_pole_limit is None
-                else float(settings.controller_pole_limit[i]),
-                margin=margin,
-                axis=name,
+
+        try:
+            ctl, axis_gains, spent = _design_axis(
+                robot, settings, u_bar_max, i, obs, None if minimize_lambda else settings.lambda_[i]
             )
-            solve_time += ctl.solve_time
-            axis_gains = AxisGains(
-                K=ctl.K,
-                lambda_=ctl.lambda_,
-                Xc=ctl.Xc,
-                Cz=ctl.Cz,
-                X0=ctl.X0,
-                u_bar_max=ctl.u_bar_max,
-                alpha=ctl.alpha,
-                L=obs.L,
-                mu=obs.mu,
-                Po=obs.Po,
-            )
-            if all(c.ok for c in controller_checks(name, axis_gains, robot.a)):
-                break
+        except SynthesisError as exc:
+            found = _SMALLEST.search(str(exc))
+            if found is None:
+                raise
+            # The solver's smallest lambda at the first margin may not pass the numpy check;
+            # quote the one the retries (as --minimize-lambda) make good, rounded up.
+            verified = _design_axis(robot, settings, u_bar_max, i, obs, None)[1].lambda_
+            digits = 6 - int(math.floor(math.log10(abs(verified)))) - 1
+            up = math.ceil(verified * 10**digits) / 10**digits
+            message = _SMALLEST.sub(f"smallest feasible lambda is {up:.6g}", str(exc))
+            raise SynthesisError(message) from None
+        solve_time += spent
         solve_time += obs.solve_time
         if minimize_lambda:
             lam_min.append(ctl.lambda_)
