@@ -30,6 +30,10 @@ coil_driver:
     robot_file: ""          # u_max = F_max / (V M) of this robot when u_max is 0
     u_max: 0.0              # [T/m]
     saturation: clip        # clip (per axis, as in the paper) | scale (keeps the direction)
+    actuation: coils        # coils: currents from the coil model (config/ema_coils.yaml) | gradient
+    coils_file: ""          # "": config/ema_coils.yaml
+    phantom_file: ""        # workspace of the field cache ("": config/vessel_phantom.yaml)
+    bias_field: 0.015       # [T] B0 along +z, magnetises and orients the robot
     command_timeout: 0.02   # [s] (p99 measurement-to-actuation latency here: about 8 ms)
     future_tolerance: 0.05  # [s]
 bag_player:

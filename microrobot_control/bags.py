@@ -51,6 +51,7 @@ POINT_TYPE = "geometry_msgs/msg/PointStamped"
 VECTOR_TYPE = "geometry_msgs/msg/Vector3Stamped"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 #: The topic a reference bag holds its samples on.
 REFERENCE_TOPIC = "/reference"
@@ -824,6 +825,69 @@ def read_session(path: str | Path, *, require: Sequence[str] = ()) -> Session:
     session = Session(path, topics, counts, diagnostics=diagnostics, **series)
     session.require(*require)
     return session
+
+
+def _parse_joint_state(buf: bytes) -> tuple[int, tuple[str, ...], np.ndarray]:
+    """Stamp [ns], names and efforts of one sensor_msgs/JointState in CDR_LE."""
+    c = _Cdr(buf)
+    stamp = c.header()
+    names = tuple(c.string() for _ in range(c.u32()))
+    for _ in range(2):  # position, velocity
+        n = c.u32()
+        if n:
+            c.skip_f64(n)
+    n = c.u32()
+    effort = np.zeros(0)
+    if n:
+        c.pos += -(c.pos - 4) % 8
+        effort = np.frombuffer(bytes(c.buf[c.pos : c.pos + 8 * n]), dtype="<f8").copy()
+        if len(effort) != n:
+            raise ValueError(f"{n} efforts announced, {len(effort)} present")
+    return stamp, names, effort
+
+
+@dataclass(frozen=True)
+class CoilCurrents:
+    """``coil_currents`` as recorded: stamps [ns] (n,), coil names (k,), currents [A] (n, k)."""
+
+    stamp_ns: np.ndarray
+    names: tuple[str, ...]
+    current: np.ndarray
+
+
+def read_coil_currents(path: str | Path) -> CoilCurrents | None:
+    """The ``coil_currents`` topic of a session (sensor_msgs/JointState, effort = current [A]),
+    or None when the bag has none. Messages whose names differ from the first one's are a
+    :class:`BagError` (one coil set per session)."""
+    path = Path(path)
+    with open_bag(path) as reader:
+        topic = _topic_of_type(reader, path, "coil_currents", JOINT_STATE_TYPE)
+        if topic is None:
+            return None
+        stamps, rows, names = [], [], None
+        for _, _, raw in reader.messages(connections=reader.topics[topic].connections):
+            # Parsed here, not by rosbags: its strict size check rejects what Fast CDR writes
+            # for an empty float64 sequence after names of some lengths (padding).
+            try:
+                stamp, these, effort = _parse_joint_state(raw)
+            except (ValueError, struct.error, UnicodeDecodeError) as exc:
+                raise BagError(f"{path}: {topic}: unreadable message ({exc})") from None
+            if names is None:
+                names = these
+            elif these != names:
+                raise BagError(f"{path}: {topic}: the coil names changed within the session")
+            if len(effort) != len(these):
+                raise BagError(f"{path}: {topic}: {len(effort)} efforts for {len(these)} coils")
+            stamps.append(stamp)
+            rows.append(effort)
+    if names is None:
+        return None
+    order = np.argsort(np.asarray(stamps), kind="stable")
+    return CoilCurrents(
+        np.asarray(stamps, dtype=np.int64)[order],
+        names,
+        np.array(rows).reshape(len(rows), -1)[order],
+    )
 
 
 # ---------------------------------------------------------------------------------------------

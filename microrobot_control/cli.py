@@ -214,9 +214,26 @@ def cmd_report(args) -> int:
         phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
         robot = load_robot(args.robot or _default("robot.yaml"))
         report = with_wall_metrics(report, phantom, robot.radius)
+    from dataclasses import replace
+
+    from .bags import read_coil_currents
+
+    currents = read_coil_currents(args.bag)
+    temperatures = None
+    if currents is not None and args.coils != "none":
+        from .coils import load_coils
+        from .report import coil_summary
+
+        coils = load_coils(args.coils or _default("ema_coils.yaml"))
+        summary, temperatures = coil_summary(currents, coils)
+        report = replace(report, metrics=replace(report.metrics, coils=summary))
     print(format_report(report))
     if args.out:
         paths = write_figures(report, args.out, phantom=phantom)
+        if temperatures is not None:
+            from .report import write_coil_figure
+
+            paths.append(write_coil_figure(currents, temperatures, args.out))
         print(f"  wrote {len(paths)} figures into {args.out}")
     if args.json:
         path = Path(args.json)
@@ -357,6 +374,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--robot", default=None, help="robot file, for its radius (default: config/robot.yaml)"
+    )
+    p.add_argument(
+        "--coils",
+        default=None,
+        help="coil set of a session with coil_currents, for energy and temperatures (default: "
+        "config/ema_coils.yaml; 'none' to skip)",
     )
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
     p.add_argument(

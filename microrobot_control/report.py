@@ -22,6 +22,9 @@ import numpy as np
 from .bags import BagError, Session
 from .metrics import CONTACT_TOLERANCE_M, wall_metrics
 
+#: An applied gradient this close to the command [T/m] counts as the command (1e-6 of u_max).
+SATURATION_TOLERANCE_TPM = 1e-7
+
 #: The topics a report needs.
 REQUIRED = (
     "ground_truth",
@@ -70,6 +73,9 @@ class SessionMetrics:
     wall : dict or None
         :class:`~microrobot_control.metrics.WallMetrics` of the robot against a vessel phantom
         over the whole run (see :func:`with_wall_metrics`), when the session ran inside one.
+    coils : dict or None
+        Energy, peak current and temperature, time derated (:func:`coil_summary`), when the
+        session recorded ``coil_currents``.
     """
 
     rms_error_m: float
@@ -91,6 +97,7 @@ class SessionMetrics:
     settle_time_s: float
     u_max_Tpm: float | None
     wall: dict | None = None
+    coils: dict | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -252,9 +259,10 @@ def analyze(
     diagnostics = _diagnostics_summary(session)
     if u_max is None:
         u_max = _u_max_from(diagnostics)
-    # Saturated: the coil driver changed the command, or the command sits at the limit (the
-    # controller clips its own output to the same u_max, so both are equal there).
-    saturated = np.any(applied != command, axis=1)
+    # Saturated: the coil driver changed the command (beyond the rounding of a coil
+    # allocation, whose currents reproduce the command to about 1e-12 T/m), or the command sits
+    # at the limit (the controller clips its own output to the same u_max).
+    saturated = np.any(np.abs(applied - command) > SATURATION_TOLERANCE_TPM, axis=1)
     if u_max is not None:
         saturated |= np.any(np.abs(command) >= u_max * (1.0 - 1e-12), axis=1)
 
@@ -317,6 +325,64 @@ def with_wall_metrics(report: SessionReport, phantom, robot_radius: float) -> Se
     return replace(report, metrics=replace(report.metrics, wall=wall))
 
 
+def coil_summary(currents, coils) -> tuple[dict, np.ndarray]:
+    """Energy, temperatures and derating of a session's recorded coil currents.
+
+    The currents (:class:`~microrobot_control.bags.CoilCurrents`) are replayed through the
+    coils' thermal model (:class:`~microrobot_control.thermal.ThermalModel`), each held for the
+    median interval between them. Returns the summary (JSON-ready) and the temperatures over
+    time, shape (n, k) [C].
+    """
+    from .thermal import ThermalModel
+
+    if tuple(currents.names) != tuple(coils.names):
+        raise BagError(
+            f"coil_currents names {list(currents.names)} are not those of {coils.source} "
+            f"({list(coils.names)})"
+        )
+    stamps = currents.stamp_ns
+    dt = float(np.median(np.diff(stamps))) * 1e-9 if len(stamps) > 1 else 1e-3
+    model = ThermalModel(coils, dt=dt)
+    temperatures = np.array([model.step(i) for i in currents.current])
+    summary = {
+        "coils": list(coils.names),
+        "energy_J": model.total_energy,
+        "energy_per_coil_J": model.energy.tolist(),
+        "peak_temperature_C": float(model.peak_temperatures.max()),
+        "peak_temperature_per_coil_C": model.peak_temperatures.tolist(),
+        "time_derated_s": float(model.time_derated.max()),
+        "peak_current_A": float(np.max(np.abs(currents.current))) if len(stamps) else 0.0,
+        "rms_current_per_coil_A": np.sqrt(np.mean(currents.current**2, axis=0)).tolist(),
+        "samples": int(len(stamps)),
+    }
+    return summary, temperatures
+
+
+def write_coil_figure(currents, temperatures: np.ndarray, out: str | Path, *, dpi: int = 120):
+    """``OUT/coils.png``: the coil currents and copper temperatures over the session."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = (currents.stamp_ns - currents.stamp_ns[0]) * 1e-9
+    fig, (ax_i, ax_t) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    for k, name in enumerate(currents.names):
+        ax_i.plot(t, currents.current[:, k], lw=0.7, label=name)
+        ax_t.plot(t, temperatures[:, k], lw=0.7, label=name)
+    ax_i.set_ylabel("current [A]")
+    ax_t.set_ylabel("copper temperature [C]")
+    ax_t.set_xlabel("time [s]")
+    ax_i.legend(fontsize=6, ncol=4)
+    for ax in (ax_i, ax_t):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("coil currents and temperatures")
+    path = Path(out) / "coils.png"
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 # ---------------------------------------------------------------------------------------------
 # text
 
@@ -352,6 +418,13 @@ def format_report(report: SessionReport) -> str:
         f"steps): p50 {_ms(m.latency_p50_s)}, p99 {_ms(m.latency_p99_s)}, "
         f"max {_ms(m.latency_max_s)}",
     ]
+    if m.coils is not None:
+        c = m.coils
+        lines.append(
+            f"  coils ({len(c['coils'])}): energy {c['energy_J']:.4g} J, peak current "
+            f"{c['peak_current_A']:.3g} A, peak temperature {c['peak_temperature_C']:.2f} C, "
+            f"derated {c['time_derated_s']:.3f} s"
+        )
     if m.wall is not None:
         w = m.wall
         lines.append(

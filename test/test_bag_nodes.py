@@ -414,7 +414,7 @@ def test_recorder_process_closes_the_bag_on_sigint(tmp_path: Path) -> None:
     proc = subprocess.Popen(args, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()  # the node logs "recording N topics" once it is up
-        assert "recording 11 topics" in line, line
+        assert f"recording {len(common.TOPIC_TYPES)} topics" in line, line
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:
@@ -424,6 +424,6 @@ def test_recorder_process_closes_the_bag_on_sigint(tmp_path: Path) -> None:
     assert proc.returncode == 0, err
     assert "Traceback" not in err
     meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert len(meta["topics_with_message_count"]) == 11
+    assert len(meta["topics_with_message_count"]) == len(common.TOPIC_TYPES)
     session = bags.read_session(out)
     assert session.counts["/ground_truth"] == 0

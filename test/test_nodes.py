@@ -231,8 +231,11 @@ def set_sim_time(graph: Graph, node: Any, t_ns: int) -> None:
     assert graph.spin_until(lambda: node.get_clock().now().nanoseconds == t_ns)
 
 
+GRADIENT_ONLY = Parameter("actuation", Parameter.Type.STRING, "gradient")
+
+
 def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
-    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME, GRADIENT_ONLY]))
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     t = 2_500 * MS
@@ -262,7 +265,11 @@ def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
     driver = graph.add(
         CoilDriver(
             context=graph.ctx,
-            parameter_overrides=[SIM_TIME, Parameter("saturation", Parameter.Type.STRING, "scale")],
+            parameter_overrides=[
+                SIM_TIME,
+                GRADIENT_ONLY,
+                Parameter("saturation", Parameter.Type.STRING, "scale"),
+            ],
         )
     )
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
@@ -289,7 +296,10 @@ def test_coil_driver_wall_time_stale_and_watchdog(graph: Graph) -> None:
     graph.add(
         CoilDriver(
             context=graph.ctx,
-            parameter_overrides=[Parameter("command_timeout", Parameter.Type.DOUBLE, timeout)],
+            parameter_overrides=[
+                GRADIENT_ONLY,
+                Parameter("command_timeout", Parameter.Type.DOUBLE, timeout),
+            ],
         )
     )
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
@@ -312,6 +322,50 @@ def test_coil_driver_wall_time_stale_and_watchdog(graph: Graph) -> None:
     assert graph.spin_until(lambda: len(applied) >= 3, timeout=5.0)
     assert stamp_ns(applied[2]) > fresh
     np.testing.assert_allclose(vec3(applied[2].vector), np.zeros(3), atol=0.0)
+
+
+def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -> None:
+    from sensor_msgs.msg import JointState
+
+    from microrobot_control.coils import load_coils
+
+    coils = load_coils(CONFIG / "ema_coils.yaml")
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    currents = graph.inbox(JointState, common.COIL_CURRENTS)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    t = 40 * MS
+    set_sim_time(graph, driver, t)
+    graph.matched(command, measured)
+    where = np.array([1e-3, 1e-3, 2.5e-3])
+    u = np.array([0.01, -0.02, 0.03])
+    # Lock-step: the command of step k waits for the measurement stamped k.
+    command.publish(vector_msg(t, u))
+    graph.spin_for(0.3)
+    assert applied == []
+    measured.publish(point_msg(t, where))
+    assert graph.spin_until(lambda: len(applied) == 1 and len(currents) == 1)
+    assert stamp_ns(applied[0]) == t and stamp_ns(currents[0]) == t
+    assert list(currents[0].name) == list(coils.names)
+    i = np.array(currents[0].effort)
+    assert np.all(np.abs(i) <= coils.current_limits * (1 + 1e-9))
+    # The applied gradient is what those currents make, checked against magpylib directly.
+    b = coils.field_per_ampere(where.reshape(1, 3))[0]  # (k, 3)
+    jac = coils.jacobian_per_ampere(where.reshape(1, 3))[0]  # (k, 3, 3)
+    field = i @ b
+    grad = np.einsum("k,kij,j->i", i, jac, [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(field, [0.0, 0.0, 0.015], atol=2e-5)
+    np.testing.assert_allclose(vec3(applied[0].vector), u, atol=2e-4)
+    np.testing.assert_allclose(grad, u, atol=5e-4)
+    # A non-finite command: zero gradient and zero currents.
+    measured.publish(point_msg(t + MS, where))
+    command.publish(vector_msg(t + MS, [math.nan, 0.0, 0.0]))
+    assert graph.spin_until(lambda: len(currents) == 2)
+    assert np.all(np.array(currents[1].effort) == 0.0)
+    driver.on_shutdown()
+    assert graph.spin_until(lambda: len(currents) == 3)
+    assert np.all(np.array(currents[2].effort) == 0.0)
 
 
 # ---------------------------------------------------------------------------------------------

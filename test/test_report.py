@@ -17,7 +17,8 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 from microrobot_control import bags, cli
 from microrobot_control.bags import BagError, RawBagWriter
-from microrobot_control.report import FIGURES, analyze, with_wall_metrics
+from microrobot_control.config import CONFIG_DIR
+from microrobot_control.report import FIGURES, analyze, coil_summary, with_wall_metrics
 from microrobot_control.vessel import load_phantom
 
 DT = 1_000_000  # 1 kHz [ns]
@@ -307,3 +308,37 @@ def test_wall_metrics_of_a_session_in_a_tube(
     # A session that did not start in the lumen gets no wall metrics.
     narrow = _tube_along_the_session(tmp_path, robot_radius)
     assert with_wall_metrics(report, load_phantom(narrow), robot_radius).metrics.wall is None
+
+
+def test_coil_currents_energy_and_temperature(tmp_path: Path, capsys) -> None:
+    from sensor_msgs.msg import JointState
+
+    from microrobot_control.coils import load_coils
+
+    coils = load_coils(CONFIG_DIR / "ema_coils.yaml")
+    path = make_session(tmp_path / "with_coils")
+    # A second bag: the session plus constant currents on every coil, 1 kHz for 2 s.
+    current = 0.5 * coils.current_limits
+    with RawBagWriter(tmp_path / "coils_only") as bag:
+        bag.add_topic("/coil_currents", bags.JOINT_STATE_TYPE)
+        for k in range(N):
+            msg = JointState()
+            _stamp(msg, T0 + k * DT)
+            msg.name = list(coils.names)
+            msg.effort = [float(i) for i in current]
+            bag.write("/coil_currents", WALL0 + k, serialize_message(msg))
+    recorded = bags.read_coil_currents(tmp_path / "coils_only")
+    assert recorded.names == coils.names and recorded.current.shape == (N, len(coils))
+    assert bags.read_coil_currents(path) is None  # a session without coil_currents
+    summary, temperatures = coil_summary(recorded, coils)
+    # Joule heat, exactly: sum of I^2 R over N periods of 1 ms.
+    expected = float(np.sum(current**2 * coils.resistances) * N * 1e-3)
+    assert summary["energy_J"] == pytest.approx(expected, rel=1e-12)
+    assert summary["peak_current_A"] == pytest.approx(float(current.max()))
+    # Heating from ambient, below the steady state, monotonic.
+    assert np.all(np.diff(temperatures, axis=0) >= 0.0)
+    assert summary["peak_temperature_C"] == pytest.approx(float(temperatures.max()))
+    other = load_coils(CONFIG_DIR / "ema_coils.yaml")
+    renamed = bags.CoilCurrents(recorded.stamp_ns, tuple(reversed(other.names)), recorded.current)
+    with pytest.raises(BagError, match="not those of"):
+        coil_summary(renamed, other)

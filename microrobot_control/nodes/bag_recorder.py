@@ -65,6 +65,7 @@ GRAPH_ONLY_TOPICS = (
     common.GRADIENT_COMMAND,
     common.APPLIED_GRADIENT,
     common.GROUND_TRUTH,
+    common.COIL_CURRENTS,
 )
 
 #: History depth of the recorder's subscriptions. The graph does not wait for the recorder,

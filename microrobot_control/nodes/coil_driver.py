@@ -1,10 +1,21 @@
-"""Node ``coil_driver``: the electromagnetic actuation stage (gradient saturation for now).
+"""Node ``coil_driver``: the electromagnetic actuation stage, from gradient to coil currents.
 
-Subscribes ``gradient_command``; publishes ``applied_gradient`` (what the coils really produce,
-stamped like the command) and ``diagnostics``. The gradient is limited per axis (``clip``, as in
-the paper) or along its direction (``scale``). A command that is non-finite, stale, or from the
-future is refused and zero gradient is applied; on wall time a watchdog applies zero when
-commands stop; on shutdown zero is published before the process exits.
+Subscribes ``gradient_command`` and ``measured_position``; publishes ``applied_gradient`` (what
+the coils really produce, stamped like the command), ``coil_currents`` (sensor_msgs/JointState:
+one name per coil, effort = current [A]) and ``diagnostics``. The commanded gradient is first
+held to the force limit u_max = F_max / (V M), per axis (``clip``, as in the paper) or along its
+direction (``scale``). Then, with ``actuation: coils`` (default), the coil model allocates
+currents at the robot's measured position (:mod:`microrobot_control.allocation`: the bias field
+B0 and the gradient, within each coil's current limit, derated as it heats,
+:mod:`microrobot_control.thermal`), with the same policy where the coils cannot reach the
+request; the applied gradient is the one those currents produce. ``actuation: gradient`` keeps
+the gradient-only stage (the paper's model). In lock-step the currents for step k use the
+measurement stamped k (the command waits for it), so runs stay reproducible.
+
+A command that is non-finite, stale, or from the future is refused and zero gradient (zero
+current) is applied; on wall time a watchdog applies zero when commands stop; on shutdown zero
+is published before the process exits. Diagnostics warn while a coil derates and report an
+error at its maximum temperature.
 """
 
 from __future__ import annotations
@@ -12,8 +23,9 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 
 from ..config import config_path, load_robot
 from ..errors import MicrorobotError
@@ -68,6 +80,39 @@ class CoilDriver(Node):
             low=0.0,
             high=10.0,
         )
+        self.actuation = common.declare_str(
+            self,
+            "actuation",
+            "coils",
+            "coils: allocate coil currents with the coil model; gradient: the gradient-only "
+            "stage of the paper",
+            choices=("coils", "gradient"),
+        )
+        coils_file = common.declare_str(
+            self, "coils_file", "", "coil set YAML ('' = config/ema_coils.yaml)"
+        )
+        phantom_file = common.declare_str(
+            self,
+            "phantom_file",
+            "",
+            "workspace of the field cache: this phantom's box ('' = config/vessel_phantom.yaml)",
+        )
+        bias_field = common.declare_float(
+            self,
+            "bias_field",
+            0.015,
+            "field B0 that magnetises the robot, along +z [T]",
+            low=0.0,
+            high=1.0,
+        )
+        sample_period = common.declare_float(
+            self,
+            "sample_period",
+            0.001,
+            "period each command is held for, for the heat [s]",
+            low=1e-5,
+            high=1.0,
+        )
         if u_max == 0.0:
             try:
                 u_max = load_robot(robot_file or config_path("robot.yaml")).u_max
@@ -75,6 +120,12 @@ class CoilDriver(Node):
                 raise common.NodeConfigError(str(exc)) from None
         self.u_max = u_max
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
+        self.allocator = self.thermal = None
+        if self.actuation == "coils":
+            self._load_coils(coils_file, phantom_file, bias_field, sample_period)
+        self.position: np.ndarray | None = None
+        self.positions: dict[int, np.ndarray] = {}
+        self.pending: dict[int, np.ndarray] = {}
         self.pub = common.make_publisher(
             self, Vector3Stamped, common.APPLIED_GRADIENT, common.CHAIN_QOS
         )
@@ -88,7 +139,20 @@ class CoilDriver(Node):
             self.on_command,
             common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
         )
+        if self.allocator is not None:
+            self.currents_pub = common.make_publisher(
+                self, JointState, common.COIL_CURRENTS, common.CHAIN_QOS
+            )
+            common.make_subscription(
+                self,
+                PointStamped,
+                common.MEASURED_POSITION,
+                self.on_measurement,
+                common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
+            )
         self.count = {"applied": 0, "saturated": 0, "refused": 0, "watchdog_zeros": 0}
+        if self.allocator is not None:
+            self.count["coil_limited"] = 0
         self.fault = ""
         self.last_stamp: int | None = None
         self.last_command_wall = None
@@ -97,7 +161,31 @@ class CoilDriver(Node):
         if not self.lockstep:
             # Wall time only: on sim time the clock stands still between steps by design.
             self.create_timer(self.timeout / 2.0, self.watchdog)
-        self.get_logger().info(f"coil driver ready: |u| <= {self.u_max:.5g} T/m ({self.policy})")
+        what = (
+            f"{len(self.coils)} coils of {self.coils.source}, B0 {bias_field * 1e3:g} mT"
+            if self.allocator is not None
+            else "gradient only"
+        )
+        self.get_logger().info(
+            f"coil driver ready: |u| <= {self.u_max:.5g} T/m ({self.policy}), {what}"
+        )
+
+    def _load_coils(self, coils_file, phantom_file, bias_field, sample_period) -> None:
+        from ..allocation import Allocator
+        from ..coils import FieldCache, load_coils
+        from ..thermal import ThermalModel
+        from ..vessel import load_phantom
+
+        try:
+            self.coils = load_coils(coils_file or config_path("ema_coils.yaml"))
+            phantom = load_phantom(phantom_file or config_path("vessel_phantom.yaml"))
+            cache = FieldCache.for_phantom(self.coils, phantom)
+            self.allocator = Allocator(self.coils, cache, bias_field=bias_field, policy=self.policy)
+            self.thermal = ThermalModel(self.coils, dt=sample_period)
+        except (MicrorobotError, ValueError) as exc:
+            raise common.NodeConfigError(str(exc)) from None
+        self.zero_currents = np.zeros(len(self.coils))
+        self.currents = self.zero_currents
 
     def on_command(self, msg: Vector3Stamped) -> None:
         stamp = common.stamp_to_ns(msg.header.stamp)
@@ -119,8 +207,53 @@ class CoilDriver(Node):
         applied = saturate(u, self.u_max, self.policy)
         if np.any(applied != u):
             self.count["saturated"] += 1
+        if self.allocator is not None:
+            position = self.positions.pop(stamp, None) if self.lockstep else self.position
+            if position is None:
+                if self.lockstep:  # the measurement of this step is still on its way
+                    self.pending[stamp] = applied
+                    return
+                self.count["refused"] += 1
+                self.fail("no measured position to allocate currents at")
+                self.publish(stamp, np.zeros(3))
+                return
+            self.allocate(stamp, position, applied)
+            return
         self.fault = ""
         self.publish(stamp, applied)
+
+    def on_measurement(self, msg: PointStamped) -> None:
+        p = np.array([msg.point.x, msg.point.y, msg.point.z])
+        if not np.all(np.isfinite(p)):
+            return
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        self.position = p
+        if not self.lockstep:
+            return
+        waiting = self.pending.pop(stamp, None)
+        if waiting is not None:
+            self.allocate(stamp, p, waiting)
+            return
+        self.positions[stamp] = p
+        if len(self.positions) > 2000:  # measurements whose command never came (retries)
+            for old in sorted(self.positions)[:-1000]:
+                del self.positions[old]
+
+    def allocate(self, stamp: int, position: np.ndarray, gradient: np.ndarray) -> None:
+        """Currents for ``gradient`` at ``position``; publish them and what they produce."""
+        try:
+            result = self.allocator.allocate(
+                position, gradient, limits=self.thermal.current_limits()
+            )
+        except (ValueError, MicrorobotError) as exc:
+            self.count["refused"] += 1
+            self.fail(f"allocation failed: {exc}")
+            self.publish(stamp, np.zeros(3))
+            return
+        if result.saturated:
+            self.count["coil_limited"] += 1
+        self.fault = ""
+        self.publish(stamp, result.achieved_gradient, result.currents)
 
     def watchdog(self) -> None:
         if self.last_command_wall is None or not self.applied_nonzero:
@@ -136,7 +269,17 @@ class CoilDriver(Node):
             self.get_logger().error(f"zero gradient: {fault}")
         self.fault = fault
 
-    def publish(self, stamp: int, u: np.ndarray) -> None:
+    def publish(self, stamp: int, u: np.ndarray, currents: np.ndarray | None = None) -> None:
+        """Publish the applied gradient (and, with the coil model, the currents behind it:
+        zero unless given) and heat the coils for one period with those currents."""
+        if self.allocator is not None:
+            self.currents = self.zero_currents if currents is None else currents
+            self.thermal.step(self.currents)
+            state = JointState()
+            state.header.stamp = common.ns_to_stamp(stamp)
+            state.name = list(self.coils.names)
+            state.effort = [float(i) for i in self.currents]
+            self.currents_pub.publish(state)
         msg = common.vector3_stamped(stamp, u)
         self.pub.publish(msg)
         self.last_stamp = stamp
@@ -156,6 +299,17 @@ class CoilDriver(Node):
         level = common.ERROR if self.fault else (common.WARN if saturating else common.OK)
         message = self.fault or ("saturating" if saturating else "applying")
         values = dict(self.count, u_max_Tpm=self.u_max, saturation=self.policy)
+        if self.thermal is not None:
+            status = self.thermal.status()
+            if status != "ok" and not self.fault:
+                level = common.ERROR if status == "error" else common.WARN
+                message = self.thermal.message()
+            values.update(
+                actuation=self.actuation,
+                max_temperature_C=round(float(np.max(self.thermal.temperatures)), 3),
+                energy_J=round(self.thermal.total_energy, 6),
+                max_current_A=round(float(np.max(np.abs(self.currents))), 4),
+            )
         self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
 
 

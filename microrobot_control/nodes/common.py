@@ -56,6 +56,7 @@ GROUND_TRUTH = "ground_truth"
 STATE_ESTIMATE = "state_estimate"
 GRADIENT_COMMAND = "gradient_command"
 APPLIED_GRADIENT = "applied_gradient"
+COIL_CURRENTS = "coil_currents"
 CLOCK = "/clock"
 DIAGNOSTICS = "diagnostics"
 FALCON_POSE = "falcon/pose"
@@ -76,6 +77,7 @@ TOPIC_TYPES: dict[str, str] = {
     STATE_ESTIMATE: "nav_msgs/msg/Odometry",
     GRADIENT_COMMAND: "geometry_msgs/msg/Vector3Stamped",
     APPLIED_GRADIENT: "geometry_msgs/msg/Vector3Stamped",
+    COIL_CURRENTS: "sensor_msgs/msg/JointState",
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
