@@ -70,6 +70,26 @@ def chain_timing(out: Path) -> dict[str, float]:
     }
 
 
+def cpu_per_node(out: Path) -> dict[str, float]:
+    """CPU share of each node over the session (one core = 1.0), from the ``cpu_s`` its
+    diagnostics report: the difference between its first and last report over the wall time
+    between them."""
+    s = read_session(out / "bag")
+    seen: dict[str, list[tuple[int, float]]] = {}
+    for record in s.diagnostics:
+        for status in record.status:
+            if "cpu_s" in status.values:
+                seen.setdefault(status.name.lstrip("/"), []).append(
+                    (record.log_ns, float(status.values["cpu_s"]))
+                )
+    shares = {}
+    for name, points in sorted(seen.items()):
+        if len(points) >= 2:
+            (t0, c0), (t1, c1) = points[0], points[-1]
+            shares[name] = (c1 - c0) / max((t1 - t0) * 1e-9, 1e-9)
+    return shares
+
+
 def emit(numbers: dict, json_path: str | None) -> None:
     if json_path:
         Path(json_path).write_text(json.dumps(numbers, indent=2) + "\n")

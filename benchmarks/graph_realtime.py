@@ -6,7 +6,9 @@
 
 Runs scripts/run_graph --realtime (the plant on a 1 kHz wall-clock timer) on a synthetic bag
 and reports the achieved loop rate, the fraction of steps whose applied gradient arrived before
-the next step, and the latency from measurement to applied gradient (recorder receive times).
+the next step, the latency from measurement to applied gradient (recorder receive times), its
+ratio to the DDS floor for the chain's four hops (dds_floor.py, measured first unless
+--floor-json is given), and each node's CPU share (from its diagnostics).
 """
 
 from __future__ import annotations
@@ -15,7 +17,40 @@ import argparse
 
 # run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
 # own (the user's ROS_DOMAIN_ID wins).
-from _graph import chain_timing, emit, machine, run_session
+from _graph import chain_timing, cpu_per_node, emit, machine, run_session
+
+#: One-way hops from the measurement to the applied gradient back at the plant:
+#: measured_position -> observer -> controller -> coil_driver -> plant.
+CHAIN_HOPS = 4
+
+
+def _floor(path: str | None, executor: str) -> dict:
+    """The DDS floor: from a dds_floor.py JSON file, or measured now with the same executor."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    if path:
+        return json.loads(Path(path).read_text())
+    out = Path(tempfile.mkdtemp(prefix="microrobot-floor-")) / "floor.json"
+    here = Path(__file__).resolve().parent
+    subprocess.run(
+        [
+            sys.executable,
+            str(here / "dds_floor.py"),
+            "--count",
+            "2000",
+            "--executor",
+            executor,
+            "--json",
+            str(out),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    return json.loads(out.read_text())
 
 
 def main() -> int:
@@ -23,7 +58,13 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="seconds")
     parser.add_argument("--executor", default="single", choices=("single", "events"))
     parser.add_argument("--json", default=None)
+    parser.add_argument(
+        "--floor-json",
+        default=None,
+        help="dds_floor.py --json output to compare with (default: measured now, 2000 pings)",
+    )
     args = parser.parse_args()
+    floor = _floor(args.floor_json, args.executor)
     out, metrics = run_session(args.duration, "--realtime", "--executor", args.executor)
     timing = chain_timing(out)
     emit(
@@ -37,6 +78,11 @@ def main() -> int:
             "missed_steps": timing["missed_steps"],
             "latency_p50_s": metrics["latency_p50_s"],
             "latency_p99_s": metrics["latency_p99_s"],
+            "floor_hop_p50_s": floor["hop_p50_s"],
+            "floor_hop_p99_s": floor["hop_p99_s"],
+            "floor_ratio": metrics["latency_p50_s"] / (CHAIN_HOPS * floor["hop_p50_s"]),
+            "floor_ratio_p99": metrics["latency_p99_s"] / (CHAIN_HOPS * floor["hop_p99_s"]),
+            **{f"cpu_{name}": share for name, share in cpu_per_node(out).items()},
             "latency_max_s": metrics["latency_max_s"],
             "rms_error_m": metrics["rms_error_m"],
         },

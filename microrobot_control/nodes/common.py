@@ -33,6 +33,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -347,7 +348,9 @@ def refuse_unverified(what: str, checks: Any) -> None:
 def diagnostics_message(
     node: Node, level: int, message: str, values: dict[str, Any]
 ) -> DiagnosticArray:
-    """One ``DiagnosticStatus`` named after the node, with ``values`` as key-value pairs."""
+    """One ``DiagnosticStatus`` named after the node, with ``values`` as key-value pairs, plus
+    ``cpu_s``: the process's CPU time so far (user + system) [s], for the benchmarks."""
+    values = {**values, "cpu_s": round(time.process_time(), 4)}
     status = DiagnosticStatus(
         level=bytes([level]) if isinstance(level, int) else level,
         name=node.get_fully_qualified_name(),
