@@ -16,6 +16,7 @@ NODE_SCRIPTS: list[str] = [
     "bag_player = microrobot_control.nodes.bag_player:main",
     "bag_recorder = microrobot_control.nodes.bag_recorder:main",
     "falcon_joystick = microrobot_control.nodes.falcon_joystick:main",
+    "chain = microrobot_control.nodes.chain:main",
 ]
 
 CONSOLE_SCRIPTS: list[str] = [

@@ -22,13 +22,21 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     parser.add_argument("--executor", default="single", choices=("single", "events"))
     parser.add_argument("--json", default=None)
+    parser.add_argument(
+        "--compose",
+        action="store_true",
+        help="observer, controller and coil driver in one process (run_graph --compose)",
+    )
     args = parser.parse_args()
-    out, metrics = run_session(args.duration, "--executor", args.executor)
+    out, metrics = run_session(
+        args.duration, "--executor", args.executor, *(["--compose"] if args.compose else [])
+    )
     timing = chain_timing(out)
     emit(
         {
             "machine": machine(),
             "executor": args.executor,
+            "composed": args.compose,
             "steps": timing["steps"],
             "wall_s": timing["wall_s"],
             "steps_per_second": timing["rate_hz"],

@@ -59,18 +59,30 @@ def main() -> int:
     parser.add_argument("--executor", default="single", choices=("single", "events"))
     parser.add_argument("--json", default=None)
     parser.add_argument(
+        "--compose",
+        action="store_true",
+        help="observer, controller and coil driver in one process (run_graph --compose)",
+    )
+    parser.add_argument(
         "--floor-json",
         default=None,
         help="dds_floor.py --json output to compare with (default: measured now, 2000 pings)",
     )
     args = parser.parse_args()
     floor = _floor(args.floor_json, args.executor)
-    out, metrics = run_session(args.duration, "--realtime", "--executor", args.executor)
+    out, metrics = run_session(
+        args.duration,
+        "--realtime",
+        "--executor",
+        args.executor,
+        *(["--compose"] if args.compose else []),
+    )
     timing = chain_timing(out)
     emit(
         {
             "machine": machine(),
             "executor": args.executor,
+            "composed": args.compose,
             "target_rate_hz": 1000.0,
             "rate_hz": timing["rate_hz"],
             "steps": timing["steps"],

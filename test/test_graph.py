@@ -60,10 +60,24 @@ def foreign_bag(tmp_path_factory) -> Path:
 def lockstep_runs(foreign_bag, tmp_path_factory):
     out = tmp_path_factory.mktemp("graph")
     runs = {}
-    # run c also exercises the SingleThreadedExecutor (a and b: the default EventsExecutor)
-    for name, seed, executor in (("a", 7, "events"), ("b", 7, "events"), ("c", 8, "single")):
+    # run b composes the observer, controller and coil driver in one process (--compose), and
+    # must give run a's ground truth bit for bit; run c exercises the SingleThreadedExecutor
+    # (a and b: the default EventsExecutor)
+    for name, seed, executor, extra in (
+        ("a", 7, "events", ()),
+        ("b", 7, "events", ("--compose",)),
+        ("c", 8, "single", ()),
+    ):
         proc = run_graph(
-            "--bag", foreign_bag, "--out", out / name, "--seed", str(seed), "--executor", executor
+            "--bag",
+            foreign_bag,
+            "--out",
+            out / name,
+            "--seed",
+            str(seed),
+            "--executor",
+            executor,
+            *extra,
         )
         runs[name] = (proc, out / name)
     return runs

@@ -385,8 +385,11 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
-def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = None) -> int:
-    """Init, build the node, spin until SIGINT/SIGTERM or the node is done, then clean up.
+def run(
+    node_factory: Callable[[], Node | list[Node]], name: str, args: list[str] | None = None
+) -> int:
+    """Init, build the node (or nodes: composed in one process, one executor), spin until
+    SIGINT/SIGTERM or a node is done, then clean up.
 
     rclpy's own signal handlers are replaced by ours: they only ask the loop to stop, so the
     context is still valid when the node's ``on_shutdown`` runs (the coil driver publishes its
@@ -406,13 +409,19 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
         print(f"{name}: error: {first}", file=sys.stderr)
         return EXIT_CONFIG
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+    nodes: list[Node] = []
     status = 0
     try:
-        node = node_factory()
+        built = node_factory()
+        nodes = list(built) if isinstance(built, list) else [built]
         executor = make_executor()
-        executor.add_node(node)
-        while not stop.is_set() and rclpy.ok() and not getattr(node, "done", False):
+        for node in nodes:
+            executor.add_node(node)
+        while (
+            not stop.is_set()
+            and rclpy.ok()
+            and not any(getattr(node, "done", False) for node in nodes)
+        ):
             executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -420,7 +429,7 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
         print(f"{name}: error: {exc}", file=sys.stderr)
         status = EXIT_CONFIG
     finally:
-        if node is not None:
+        for node in nodes:
             finisher = getattr(node, "on_shutdown", None)
             if finisher is not None and rclpy.ok():
                 finisher()
