@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import random
 import subprocess
 import sys
@@ -12,14 +11,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from _common import write_json
 
 from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-def machine() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def run_session(duration: float, *extra: str, rate_hz: float = 1000.0) -> tuple[Path, dict]:
@@ -91,8 +87,7 @@ def cpu_per_node(out: Path) -> dict[str, float]:
 
 
 def emit(numbers: dict, json_path: str | None) -> None:
-    if json_path:
-        Path(json_path).write_text(json.dumps(numbers, indent=2) + "\n")
+    write_json(numbers, json_path)
     width = max(len(k) for k in numbers)
     for key, value in numbers.items():
         shown = f"{value:.4g}" if isinstance(value, float) and np.isfinite(value) else value

@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import os
-import platform
 import statistics
 import time
 from typing import Any
 
 import numpy as np
+from _common import machine, write_json
 
 from microrobot_control.allocation import Allocator
 from microrobot_control.coils import DEFAULT_SPACING, FieldCache, load_coils
@@ -121,8 +120,7 @@ def main() -> int:
     b, g = cache.interpolate(probe)
     b_direct, g_direct = coils.field_per_ampere(probe), coils.jacobian_per_ampere(probe)
     numbers: dict[str, Any] = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}, load average {os.getloadavg()[0]:.2f}",
+        "machine": f"{machine()}, load average {os.getloadavg()[0]:.2f}",
         "coils": len(coils),
         "cache_shape": list(cache.shape),
         "cache_spacing_m": cache.spacing.tolist(),
@@ -175,10 +173,7 @@ def main() -> int:
             f"{r['feasible_fraction']:>10.3f}{r['fallback_fraction']:>10.4f}"
         )
     print("(step = current_limits + allocate + thermal step; alloc and heat: p50 of each part)")
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(numbers, fh, indent=2)
-            fh.write("\n")
+    write_json(numbers, args.json)
     return 0
 
 

@@ -10,11 +10,10 @@ asserts; run it on a quiet machine and read the numbers.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import statistics
 import time
+
+from _common import machine, write_json
 
 from microrobot_control.config import config_path, load_robot, load_scenario
 from microrobot_control.design import load_design, synthesize
@@ -47,8 +46,7 @@ def main() -> int:
         sim.append(time.perf_counter() - start)
 
     numbers = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}",
+        "machine": machine(),
         "synthesis_minimize_lambda_solver_s": statistics.median(solver),
         "synthesis_minimize_lambda_wall_s": statistics.median(wall),
         "simulation_60s_wall_s": statistics.median(sim),
@@ -69,10 +67,7 @@ def main() -> int:
         f"{numbers['simulation_speed_vs_real_time']:.0f}x real time "
         f"({'compiled' if HAVE_JIT else 'plain Python'})"
     )
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(numbers, fh, indent=2)
-            fh.write("\n")
+    write_json(numbers, args.json)
     return 0
 
 

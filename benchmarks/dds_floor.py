@@ -18,14 +18,13 @@ Discovery stays on this host, in a domain of its own.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
 import time
 
 import numpy as np
-from _graph import machine
+from _common import machine, write_json
 
 
 def _env() -> dict[str, str]:
@@ -171,10 +170,7 @@ def main() -> int:
         f"round trip over {len(trips)} pings: p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms, "
         f"max {trips.max() * 1e3:.3f} ms; one hop about {p50 / 2 * 1e3:.3f} ms (p50)"
     )
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(numbers, fh, indent=2)
-            fh.write("\n")
+    write_json(numbers, args.json)
     return 0
 
 

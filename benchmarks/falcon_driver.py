@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import math
-import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
 from typing import Any
+
+from _common import machine, write_json
 
 from microrobot_control.falcon import kinematics as kin
 from microrobot_control.falcon.device import FalconDevice
@@ -154,8 +153,7 @@ def main() -> int:
 
     iterations = [s.fk_iterations for s in states]
     numbers: dict[str, Any] = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}",
+        "machine": machine(),
         "cycles": n,
         "target_driver_us": TARGET_US,
         "encode": _stats(encode_s),
@@ -188,10 +186,7 @@ def main() -> int:
         f"max {numbers['fk_iterations_max']}; driver p99 "
         f"{'under' if numbers['driver_under_target'] else 'OVER'} {TARGET_US:.0f} us"
     )
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(numbers, fh, indent=2)
-            fh.write("\n")
+    write_json(numbers, args.json)
     return 0
 
 

@@ -19,12 +19,11 @@ Prints a table and, with --json FILE, writes the numbers. Not a test: nothing is
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
-import os
-import platform
 import statistics
 import time
+
+from _common import machine, write_json
 
 from microrobot_control.config import config_path, load_robot, load_scenario
 from microrobot_control.gains import read_gains
@@ -84,8 +83,7 @@ def main() -> int:
     alone, together = _scaling(args.workers)
     s = result.summary
     numbers = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}",
+        "machine": machine(),
         "duration_s": args.duration,
         "worker_start_s": init_s,
         "run_median_s": statistics.median(single),
@@ -114,10 +112,7 @@ def main() -> int:
         f"machine scaling: a busy loop on {args.workers} processes at once runs "
         f"{numbers['parallel_speedup_of_the_machine']:.2f}x as fast as on one"
     )
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(numbers, fh, indent=2)
-            fh.write("\n")
+    write_json(numbers, args.json)
     return 0
 
 
