@@ -14,7 +14,8 @@ import argparse
 
 # run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
 # own (the user's ROS_DOMAIN_ID wins).
-from _graph import chain_timing, emit, machine, run_session
+from _common import machine
+from _graph import chain_timing, emit, run_session
 
 
 def main() -> int:

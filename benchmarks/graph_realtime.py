@@ -17,7 +17,8 @@ import argparse
 
 # run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
 # own (the user's ROS_DOMAIN_ID wins).
-from _graph import chain_timing, cpu_per_node, emit, machine, run_session
+from _common import machine
+from _graph import chain_timing, cpu_per_node, emit, run_session
 
 #: One-way hops from the measurement to the applied gradient back at the plant:
 #: measured_position -> observer -> controller -> coil_driver -> plant.
