@@ -129,7 +129,7 @@ class MicrorobotPlant:
     def step(self, gradient: np.ndarray, disturbance: np.ndarray) -> None:
         """Advance one period with the applied gradient [T/m] and disturbance [m/s^2] held."""
         w = np.asarray(disturbance, dtype=float).reshape(3)
-        if self.wall is not None:
+        if self.wall is not None and self.wall.settings.near_wall_forces:
             w = w + self.wall.near_wall_acceleration(self.state)
         plant_step(self.coef, self.b, self.state, np.asarray(gradient, dtype=float).reshape(3), w)
         if self.wall is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import signal
@@ -120,9 +121,10 @@ class Probe(Node):
         self.clock_pub.publish(Clock(clock=common.ns_to_stamp(ns)))
 
 
-def test_player_sim_mode_follows_clock_with_lookahead(ctx, tmp_path: Path) -> None:
-    # 100 samples 10 ms apart, recorded from 5.0 s on; replayed from start_time 2.0 s.
-    path, t, p = make_reference_bag(tmp_path / "ref", 100, 5_000_000_000, 10_000_000, poses=5)
+@contextlib.contextmanager
+def sim_player(ctx, path: Path):
+    """A sim-mode player of ``path`` (start_time 2 s, look-ahead 50 ms, no linger) and a probe,
+    on one executor; yields (player, probe, executor) and tears all three down."""
     player = BagPlayer(
         context=ctx,
         parameter_overrides=[
@@ -137,6 +139,17 @@ def test_player_sim_mode_follows_clock_with_lookahead(ctx, tmp_path: Path) -> No
     executor.add_node(player)
     executor.add_node(probe)
     try:
+        yield player, probe, executor
+    finally:
+        executor.shutdown()
+        player.destroy_node()
+        probe.destroy_node()
+
+
+def test_player_sim_mode_follows_clock_with_lookahead(ctx, tmp_path: Path) -> None:
+    # 100 samples 10 ms apart, recorded from 5.0 s on; replayed from start_time 2.0 s.
+    path, t, p = make_reference_bag(tmp_path / "ref", 100, 5_000_000_000, 10_000_000, poses=5)
+    with sim_player(ctx, path) as (player, probe, executor):
         assert spin_until(
             executor,
             lambda: (
@@ -174,30 +187,13 @@ def test_player_sim_mode_follows_clock_with_lookahead(ctx, tmp_path: Path) -> No
             (5_000_000_000 + k * 20_000_000 + 5_000_000 + offset, float(k)) for k in range(5)
         ]
         assert player.next == 105
-    finally:
-        executor.shutdown()
-        player.destroy_node()
-        probe.destroy_node()
 
 
 def test_player_sim_mode_bridges_gaps_longer_than_the_lookahead(ctx, tmp_path: Path) -> None:
     # Samples 100 ms apart, look-ahead 50 ms: the next sample past the horizon still goes out,
     # or a controller interpolating at t would wait for it forever (a recorded host-loop stall).
     path, t, _ = make_reference_bag(tmp_path / "gaps", 10, 5_000_000_000, 100_000_000)
-    player = BagPlayer(
-        context=ctx,
-        parameter_overrides=[
-            Parameter("bag", value=str(path)),
-            Parameter("start_time", value=2.0),
-            Parameter("lookahead", value=0.05),
-            Parameter("linger", value=0.0),
-        ],
-    )
-    probe = Probe(ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(player)
-    executor.add_node(probe)
-    try:
+    with sim_player(ctx, path) as (player, probe, executor):
         assert spin_until(
             executor,
             lambda: (
@@ -213,10 +209,6 @@ def test_player_sim_mode_bridges_gaps_longer_than_the_lookahead(ctx, tmp_path: P
         assert spin_until(executor, lambda: len(probe.references) >= 3)
         spin_for(executor, 0.2)
         assert len(probe.references) == 3
-    finally:
-        executor.shutdown()
-        player.destroy_node()
-        probe.destroy_node()
 
 
 def test_player_wall_mode_stamps_with_node_clock(ctx, tmp_path: Path) -> None:
