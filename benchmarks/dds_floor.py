@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The DDS floor of this machine: rclpy ping-pong between two processes (benchmark).
 
-    .venv/bin/python benchmarks/dds_floor.py [--count N] [--executor single|events]
+    .venv/bin/python benchmarks/dds_floor.py [--count N] [--executor lean|single|events]
                                              [--qos chain|latest] [--json FILE]
 
 One process publishes a geometry_msgs/PointStamped (the measurement's type) on ``ping``; a
@@ -42,13 +42,11 @@ def _qos(name: str):
 
 
 def _executor(name: str):
-    import rclpy.executors
+    """The executor the graph's nodes would spin for ``MICROROBOT_EXECUTOR=name``."""
+    from microrobot_control.nodes import common
 
-    if name == "events":
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor()
-    return rclpy.executors.SingleThreadedExecutor()
+    os.environ["MICROROBOT_EXECUTOR"] = name
+    return common.make_executor()
 
 
 def echo(qos: str, executor: str) -> int:
@@ -122,7 +120,7 @@ def ping(count: int, qos: str, executor: str) -> np.ndarray:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=5000)
-    parser.add_argument("--executor", default="single", choices=("single", "events"))
+    parser.add_argument("--executor", default="lean", choices=("lean", "single", "events"))
     parser.add_argument("--qos", default="latest", choices=("chain", "latest"))
     parser.add_argument("--json", default=None)
     parser.add_argument("--role", default="ping", choices=("ping", "echo"), help=argparse.SUPPRESS)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Lock-step steps per second through the whole graph (benchmark: prints numbers).
 
-    .venv/bin/python benchmarks/graph_lockstep.py [--duration S] [--executor single|events]
+    .venv/bin/python benchmarks/graph_lockstep.py [--duration S] [--executor lean|single|events]
                                                   [--json FILE]
 
 Runs scripts/run_graph on a synthetic bag and measures, from the recorder's wall-clock receive
@@ -15,13 +15,13 @@ import argparse
 # run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
 # own (the user's ROS_DOMAIN_ID wins).
 from _common import machine
-from _graph import chain_timing, emit, run_session
+from _graph import chain_timing, cpu_per_node, emit, run_session
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
-    parser.add_argument("--executor", default="single", choices=("single", "events"))
+    parser.add_argument("--executor", default="lean", choices=("lean", "single", "events"))
     parser.add_argument("--json", default=None)
     parser.add_argument(
         "--compose",
@@ -44,6 +44,7 @@ def main() -> int:
             "latency_p50_s": metrics["latency_p50_s"],
             "latency_p99_s": metrics["latency_p99_s"],
             "rms_error_m": metrics["rms_error_m"],
+            **{f"cpu_{name}": share for name, share in cpu_per_node(out).items()},
         },
         args.json,
     )

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The whole graph in real time (benchmark: prints numbers).
 
-    .venv/bin/python benchmarks/graph_realtime.py [--duration S] [--executor single|events]
+    .venv/bin/python benchmarks/graph_realtime.py [--duration S] [--executor lean|single|events]
                                                   [--json FILE]
 
 Runs scripts/run_graph --realtime (the plant on a 1 kHz wall-clock timer) on a synthetic bag
@@ -57,7 +57,7 @@ def _floor(path: str | None, executor: str) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=10.0, help="seconds")
-    parser.add_argument("--executor", default="single", choices=("single", "events"))
+    parser.add_argument("--executor", default="lean", choices=("lean", "single", "events"))
     parser.add_argument("--json", default=None)
     parser.add_argument(
         "--compose",

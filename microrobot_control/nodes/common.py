@@ -49,6 +49,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from ..errors import MicrorobotError
+from .executor import LeanExecutor
 
 # Topic names, relative so that a namespace or a remap places several robots side by side.
 REFERENCE = "reference"
@@ -372,17 +373,21 @@ ERROR = DiagnosticStatus.ERROR
 # main
 
 
-def make_executor():
-    """The executor of every node: ``MICROROBOT_EXECUTOR`` = ``single`` (default) or ``events``
-    (rclpy's experimental EventsExecutor; see benchmarks/ for the measured difference)."""
-    kind = os.environ.get("MICROROBOT_EXECUTOR", "single")
+def make_executor(*, context: Any = None):
+    """The executor of every node, chosen by ``MICROROBOT_EXECUTOR``: ``lean`` (default,
+    :class:`~microrobot_control.nodes.executor.LeanExecutor`), ``single`` (rclpy's
+    SingleThreadedExecutor) or ``events`` (rclpy's experimental EventsExecutor). The README's
+    performance table has the measured difference."""
+    kind = os.environ.get("MICROROBOT_EXECUTOR", "lean")
+    if kind == "lean":
+        return LeanExecutor(context=context)
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
-        return EventsExecutor()
-    if kind != "single":
-        raise NodeConfigError(f"MICROROBOT_EXECUTOR={kind!r}: must be 'single' or 'events'")
-    return SingleThreadedExecutor()
+        return EventsExecutor(context=context)
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    raise NodeConfigError(f"MICROROBOT_EXECUTOR={kind!r}: must be 'lean', 'single' or 'events'")
 
 
 def run(
