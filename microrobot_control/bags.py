@@ -621,6 +621,27 @@ class RawTopic:
         return len(self.data)
 
 
+_STAMP = struct.Struct("<iI")
+
+
+def restamped(data: bytes, stamp_ns: int) -> bytes:
+    """A copy of the serialised message ``data`` (CDR_LE, first field a std_msgs/Header) with
+    its header stamp set to ``stamp_ns`` [ns]; the rest is untouched, so a replay publishes
+    the recorded bytes without deserialising and serialising them again.
+
+    Raises ValueError for anything but a little-endian CDR message long enough for a stamp.
+    """
+    if len(data) < 12 or data[0] != 0 or data[1] != 1:
+        raise ValueError("not a little-endian CDR message with a header")
+    stamp_ns = int(stamp_ns)
+    if stamp_ns < 0:
+        raise ValueError(f"stamp {stamp_ns} ns is negative")
+    out = bytearray(data)
+    # The stamp is the message's first field: sec (int32) then nanosec (uint32), at offset 4.
+    _STAMP.pack_into(out, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+    return bytes(out)
+
+
 def _parse_header_only(buf: bytes) -> tuple[int, tuple[float, ...]]:
     return _Cdr(buf).stamp(), ()
 

@@ -11,7 +11,7 @@ import pytest
 import yaml
 from geometry_msgs.msg import PointStamped, Transform, Twist
 from nav_msgs.msg import Odometry
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
@@ -394,3 +394,31 @@ def test_typestore_hashes_match_installed_interfaces() -> None:
     store = get_typestore(Stores.ROS2_JAZZY)
     for msgtype in (bags.REFERENCE_TYPE, bags.ODOMETRY_TYPE, bags.VECTOR_TYPE, bags.CLOCK_TYPE):
         assert store.hash_rihs01(msgtype) == _venv_type_hash(msgtype)
+
+
+def test_restamped_changes_the_stamp_and_nothing_else():
+    msg = MultiDOFJointTrajectory()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 5, 7
+    msg.header.frame_id = "vessel"
+    point = MultiDOFJointTrajectoryPoint()
+    transform = Transform()
+    transform.translation.x, transform.translation.z = 1e-3, -2e-3
+    point.transforms = [transform]
+    point.velocities = [Twist()]
+    msg.points = [point]
+    data = serialize_message(msg)
+    out = deserialize_message(bags.restamped(data, 12_345_678_901), MultiDOFJointTrajectory)
+    assert (out.header.stamp.sec, out.header.stamp.nanosec) == (12, 345_678_901)
+    msg.header.stamp = out.header.stamp
+    assert out == msg
+    assert deserialize_message(data, MultiDOFJointTrajectory).header.stamp.sec == 5  # a copy
+
+
+def test_restamped_refuses_what_it_cannot_restamp():
+    data = serialize_message(PointStamped())
+    with pytest.raises(ValueError, match="little-endian CDR"):
+        bags.restamped(b"\x00\x00" + data[2:], 0)  # big-endian encapsulation
+    with pytest.raises(ValueError, match="little-endian CDR"):
+        bags.restamped(data[:8], 0)
+    with pytest.raises(ValueError, match="negative"):
+        bags.restamped(data, -1)

@@ -32,7 +32,6 @@ from typing import Any
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Joy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -72,6 +71,9 @@ def load_samples(path: str, start_time_ns: int) -> tuple[list[_Sample], dict[str
         for name, topic in raw.items()
         for stamp, data in zip(topic.stamp_ns, topic.data, strict=True)
     ]
+    for sample in samples:
+        if sample.t_ns < 0:
+            raise bags.BagError(f"{path}: {sample.topic}: a sample falls before time zero")
     order = {name: i for i, name in enumerate(REPLAYED)}
     samples.sort(key=lambda s: (s.t_ns, order[s.topic]))
     return samples, {name: len(topic) for name, topic in raw.items()}
@@ -182,13 +184,10 @@ class BagPlayer(Node):
 
     # -- publishing --------------------------------------------------------------------------
     def _publish(self, sample: _Sample, *, stamp_now: bool) -> None:
-        """Publish one sample, stamped with its re-stamped time or the node clock's now."""
-        msg = deserialize_message(sample.data, REPLAYED[sample.topic][0])
-        if stamp_now:
-            msg.header.stamp = self.get_clock().now().to_msg()
-        else:
-            msg.header.stamp = common.ns_to_stamp(sample.t_ns)
-        self.pubs[sample.topic].publish(msg)
+        """Publish one sample, stamped with its re-stamped time or the node clock's now: the
+        recorded bytes with a new stamp, never deserialised (a tenth of the cost per sample)."""
+        stamp = self.get_clock().now().nanoseconds if stamp_now else sample.t_ns
+        self.pubs[sample.topic].publish(bags.restamped(sample.data, stamp))
         self.sent[sample.topic] += 1
 
     def _end_if_finished(self, clock_ns: int) -> None:
