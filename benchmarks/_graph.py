@@ -42,28 +42,28 @@ def run_session(duration: float, *extra: str, rate_hz: float = 1000.0) -> tuple[
     return work / "out", json.loads((work / "out" / "metrics.json").read_text())
 
 
-def chain_timing(out: Path) -> dict[str, float]:
-    """Wall-clock figures of a recorded session, from the recorder's receive times."""
-    s = read_session(out / "bag")
-    meas_stamp, meas_log = s.measured_position.stamp_ns, s.measured_position.log_ns
-    applied = dict(
-        zip(s.applied_gradient.stamp_ns.tolist(), s.applied_gradient.log_ns.tolist(), strict=True)
-    )
-    span = (meas_log[-1] - meas_log[0]) * 1e-9
-    on_time = 0
-    for i in range(len(meas_stamp) - 1):
-        got = applied.get(int(meas_stamp[i]))
-        if got is not None and got <= meas_log[i + 1]:
-            on_time += 1
-    steps = len(meas_stamp)
-    return {
-        "steps": steps,
-        "wall_s": span,
-        "rate_hz": (steps - 1) / span if span > 0 else float("nan"),
-        "on_time_fraction": on_time / max(steps - 1, 1),
-        "missed_steps": (steps - 1) - on_time,
-        "sim_s": float((s.ground_truth.stamp_ns[-1] - s.ground_truth.stamp_ns[0]) * 1e-9),
+def plant_timing(out: Path) -> dict[str, float]:
+    """What the plant measured itself (run_graph's DIR/plant_latency.json): the latency from
+    publishing each measurement to receiving its applied gradient, the loop rate, and in real
+    time the fraction of steps whose gradient arrived before the next step. Independent of the
+    recorder, which runs at a lower priority and may receive late."""
+    record = json.loads((out / "plant_latency.json").read_text())
+    lat = np.asarray(record["latencies_s"], dtype=float)
+    wall = float(record["wall_s"])
+    numbers = {
+        "steps": int(record["steps"]),
+        "wall_s": wall,
+        "rate_hz": record["steps"] / wall if wall > 0 else float("nan"),
+        "answered": int(lat.size),
+        "latency_p50_s": float(np.percentile(lat, 50)) if lat.size else float("nan"),
+        "latency_p99_s": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+        "latency_max_s": float(lat.max()) if lat.size else float("nan"),
     }
+    if "on_time" in record:
+        ticks = record["on_time"] + record["late"]
+        numbers["on_time_fraction"] = record["on_time"] / ticks if ticks else float("nan")
+        numbers["missed_steps"] = int(record["late"])
+    return numbers
 
 
 def cpu_per_node(out: Path) -> dict[str, float]:

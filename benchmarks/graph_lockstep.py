@@ -2,10 +2,11 @@
 """Lock-step steps per second through the whole graph (benchmark: prints numbers).
 
     .venv/bin/python benchmarks/graph_lockstep.py [--duration S] [--executor lean|single|events]
-                                                  [--json FILE]
+                                                  [--compose] [--json FILE]
 
-Runs scripts/run_graph on a synthetic bag and measures, from the recorder's wall-clock receive
-times, how many plant steps per second the graph closed (start-up excluded).
+Runs scripts/run_graph on a synthetic bag and reports how many plant steps per second the
+graph closed (start-up excluded) and the latency per step, both as the plant measured them
+(DIR/plant_latency.json), and each node's CPU share.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import argparse
 # run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
 # own (the user's ROS_DOMAIN_ID wins).
 from _common import machine
-from _graph import chain_timing, cpu_per_node, emit, run_session
+from _graph import cpu_per_node, emit, plant_timing, run_session
 
 
 def main() -> int:
@@ -32,7 +33,7 @@ def main() -> int:
     out, metrics = run_session(
         args.duration, "--executor", args.executor, *(["--compose"] if args.compose else [])
     )
-    timing = chain_timing(out)
+    timing = plant_timing(out)
     emit(
         {
             "machine": machine(),
@@ -41,8 +42,8 @@ def main() -> int:
             "steps": timing["steps"],
             "wall_s": timing["wall_s"],
             "steps_per_second": timing["rate_hz"],
-            "latency_p50_s": metrics["latency_p50_s"],
-            "latency_p99_s": metrics["latency_p99_s"],
+            "latency_p50_s": timing["latency_p50_s"],
+            "latency_p99_s": timing["latency_p99_s"],
             "rms_error_m": metrics["rms_error_m"],
             **{f"cpu_{name}": share for name, share in cpu_per_node(out).items()},
         },

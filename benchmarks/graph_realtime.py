@@ -2,13 +2,14 @@
 """The whole graph in real time (benchmark: prints numbers).
 
     .venv/bin/python benchmarks/graph_realtime.py [--duration S] [--executor lean|single|events]
-                                                  [--json FILE]
+                                                  [--compose] [--floor-json F] [--json FILE]
 
 Runs scripts/run_graph --realtime (the plant on a 1 kHz wall-clock timer) on a synthetic bag
-and reports the achieved loop rate, the fraction of steps whose applied gradient arrived before
-the next step, the latency from measurement to applied gradient (recorder receive times), its
-ratio to the DDS floor for the chain's four hops (dds_floor.py, measured first unless
---floor-json is given), and each node's CPU share (from its diagnostics).
+and reports what the plant measured itself (DIR/plant_latency.json): the achieved loop rate,
+the fraction of steps whose applied gradient arrived before the next step, the latency from
+publishing the measurement to receiving its applied gradient; its ratio to the DDS floor for
+the same number of middleware hops (four; two composed), from dds_floor.py (measured first
+unless --floor-json is given); and each node's CPU share (from its diagnostics).
 """
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ import argparse
 # run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
 # own (the user's ROS_DOMAIN_ID wins).
 from _common import machine
-from _graph import chain_timing, cpu_per_node, emit, run_session
+from _graph import cpu_per_node, emit, plant_timing, run_session
 
-#: One-way hops from the measurement to the applied gradient back at the plant:
-#: measured_position -> observer -> controller -> coil_driver -> plant.
+#: One-way middleware hops from the measurement to the applied gradient back at the plant:
+#: measured_position -> observer -> controller -> coil_driver -> plant; composed (the chain
+#: node hands over inside its process), measured_position -> chain -> plant.
 CHAIN_HOPS = 4
+COMPOSED_HOPS = 2
 
 
 def _floor(path: str | None, executor: str) -> dict:
@@ -62,7 +65,8 @@ def main() -> int:
     parser.add_argument(
         "--compose",
         action="store_true",
-        help="observer, controller and coil driver in one process (run_graph --compose)",
+        help="observer, controller and coil driver in one process (run_graph --compose): "
+        "two middleware hops instead of four",
     )
     parser.add_argument(
         "--floor-json",
@@ -78,7 +82,8 @@ def main() -> int:
         args.executor,
         *(["--compose"] if args.compose else []),
     )
-    timing = chain_timing(out)
+    timing = plant_timing(out)
+    hops = COMPOSED_HOPS if args.compose else CHAIN_HOPS
     emit(
         {
             "machine": machine(),
@@ -89,14 +94,15 @@ def main() -> int:
             "steps": timing["steps"],
             "on_time_fraction": timing["on_time_fraction"],
             "missed_steps": timing["missed_steps"],
-            "latency_p50_s": metrics["latency_p50_s"],
-            "latency_p99_s": metrics["latency_p99_s"],
+            "latency_p50_s": timing["latency_p50_s"],
+            "latency_p99_s": timing["latency_p99_s"],
+            "latency_max_s": timing["latency_max_s"],
             "floor_hop_p50_s": floor["hop_p50_s"],
             "floor_hop_p99_s": floor["hop_p99_s"],
-            "floor_ratio": metrics["latency_p50_s"] / (CHAIN_HOPS * floor["hop_p50_s"]),
-            "floor_ratio_p99": metrics["latency_p99_s"] / (CHAIN_HOPS * floor["hop_p99_s"]),
+            "hops": hops,
+            "floor_ratio": timing["latency_p50_s"] / (hops * floor["hop_p50_s"]),
+            "floor_ratio_p99": timing["latency_p99_s"] / (hops * floor["hop_p99_s"]),
             **{f"cpu_{name}": share for name, share in cpu_per_node(out).items()},
-            "latency_max_s": metrics["latency_max_s"],
             "rms_error_m": metrics["rms_error_m"],
         },
         args.json,

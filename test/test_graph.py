@@ -60,13 +60,15 @@ def foreign_bag(tmp_path_factory) -> Path:
 def lockstep_runs(foreign_bag, tmp_path_factory):
     out = tmp_path_factory.mktemp("graph")
     runs = {}
-    # run b composes the observer, controller and coil driver in one process (--compose), and
-    # must give run a's ground truth bit for bit; run c exercises the SingleThreadedExecutor
-    # (a and b: the default EventsExecutor)
+    # run b composes the observer, controller and coil driver in one process (--compose: they
+    # hand over in the process) and run d spins rclpy's EventsExecutor: both must give run a's
+    # ground truth (the default LeanExecutor, separate processes) bit for bit; run c, another
+    # seed, exercises rclpy's SingleThreadedExecutor
     for name, seed, executor, extra in (
-        ("a", 7, "events", ()),
-        ("b", 7, "events", ("--compose",)),
+        ("a", 7, "lean", ()),
+        ("b", 7, "lean", ("--compose",)),
         ("c", 8, "single", ()),
+        ("d", 7, "events", ()),
     ):
         proc = run_graph(
             "--bag",
@@ -84,10 +86,16 @@ def lockstep_runs(foreign_bag, tmp_path_factory):
 
 
 def test_lockstep_session_completes_cleanly(lockstep_runs):
-    for proc, _ in lockstep_runs.values():
+    for proc, out in lockstep_runs.values():
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
         assert "every node exited cleanly" in proc.stdout
         assert "Traceback" not in proc.stderr
+        # the plant's own latency record: one latency per answered step, all positive
+        record = json.loads((out / "plant_latency.json").read_text())
+        assert record["mode"] == "lockstep" and record["steps"] >= 3000
+        latencies = np.array(record["latencies_s"])
+        assert len(latencies) >= record["steps"] - 1
+        assert np.all(latencies > 0) and record["wall_s"] > 0
 
 
 def test_lockstep_graph_tracks_the_bag(lockstep_runs, foreign_bag):
@@ -120,10 +128,11 @@ def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
         # a step published again while discovery completes is recorded twice: keep one
         stamps, first = np.unique(truth.stamp_ns, return_index=True)
         truths[name] = (stamps, truth["position"][first])
-    n = min(len(truths["a"][0]), len(truths["b"][0]))
-    assert n >= 3000
-    np.testing.assert_array_equal(truths["a"][0][:n], truths["b"][0][:n])
-    np.testing.assert_array_equal(truths["a"][1][:n], truths["b"][1][:n])
+    for same in ("b", "d"):
+        n = min(len(truths["a"][0]), len(truths[same][0]))
+        assert n >= 3000
+        np.testing.assert_array_equal(truths["a"][0][:n], truths[same][0][:n])
+        np.testing.assert_array_equal(truths["a"][1][:n], truths[same][1][:n])
     m = min(n, len(truths["c"][0]))
     assert not np.array_equal(truths["a"][1][:m], truths["c"][1][:m])
 
@@ -151,6 +160,11 @@ def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     # the robot moved with the reference (the plant steps with the applied gradients)
     moved = np.abs(session.ground_truth["position"][-1] - session.ground_truth["position"][0])
     assert moved.max() > 20e-6
+    # the plant's own record counts every tick after the first as on time or late
+    record = json.loads((tmp_path / "rt" / "plant_latency.json").read_text())
+    assert record["mode"] == "realtime"
+    assert record["on_time"] + record["late"] == record["steps"]
+    assert len(record["latencies_s"]) >= 100 and min(record["latencies_s"]) > 0
 
 
 def test_falcon_session_through_the_whole_graph(tmp_path):

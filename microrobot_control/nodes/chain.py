@@ -2,22 +2,41 @@
 
 An option for machines where separate processes compete for too few cores (``run_graph
 --compose``): the three nodes keep their names, parameters, topics and behaviour, and share
-one executor. Their messages still go through the middleware. Separate processes stay the
-default; the benchmarks say which is faster on a given machine.
+one executor. What they send each other (``state_estimate``, ``gradient_command``,
+``applied_gradient``) is handed over in the process (:mod:`.intra`) and still published for
+everyone else; ``measured_position`` and ``reference`` come in through one subscription each.
+The plant then sees one subscriber for the three (``run_graph --compose`` sets its
+``min_subscribers`` to match). ``MICROROBOT_INTRA_PROCESS=0`` sends everything through the
+middleware instead, for comparison. Separate processes stay the default; the benchmarks say
+which is faster on a given machine.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 
 from . import common
 from .coil_driver import CoilDriver
 from .controller import ControllerNode
+from .intra import IntraProcessBus
 from .observer import ObserverNode
+
+#: What the three composed nodes send each other.
+LOCAL_TOPICS = (common.STATE_ESTIMATE, common.GRADIENT_COMMAND, common.APPLIED_GRADIENT)
 
 
 def _build() -> list:
-    return [ObserverNode(), ControllerNode(), CoilDriver()]
+    if os.environ.get("MICROROBOT_INTRA_PROCESS", "1") == "0":
+        return [ObserverNode(), ControllerNode(), CoilDriver()]
+    bus = IntraProcessBus(LOCAL_TOPICS)
+    common.use_intra_process(bus)
+    try:
+        nodes = [ObserverNode(), ControllerNode(), CoilDriver()]
+    finally:
+        common.use_intra_process(None)
+    bus.open()
+    return nodes
 
 
 def main(args: list[str] | None = None) -> int:

@@ -50,6 +50,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from ..errors import MicrorobotError
 from .executor import LeanExecutor
+from .intra import IntraProcessBus
 
 # Topic names, relative so that a namespace or a remap places several robots side by side.
 REFERENCE = "reference"
@@ -180,18 +181,42 @@ def subscription_events(node: Node, topic: str) -> SubscriptionEventCallbacks:
     return SubscriptionEventCallbacks(incompatible_qos=incompatible)
 
 
+#: Installed by a process that composes several nodes (the ``chain`` node); None otherwise.
+_INTRA_PROCESS: IntraProcessBus | None = None
+
+
+def use_intra_process(bus: IntraProcessBus | None) -> None:
+    """Route the publishers and subscriptions made from now on through ``bus`` (None: off)."""
+    global _INTRA_PROCESS
+    _INTRA_PROCESS = bus
+
+
 def make_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile):
-    return node.create_publisher(
+    publisher = node.create_publisher(
         msg_type, topic, qos, event_callbacks=publisher_events(node, topic)
+    )
+    if _INTRA_PROCESS is not None and _INTRA_PROCESS.is_local(node, topic):
+        return _INTRA_PROCESS.publisher(node, topic, publisher)
+    return publisher
+
+
+def _create_subscription(
+    node: Node, msg_type: Any, topic: str, callback: Callable, qos: QoSProfile, *, raw: bool = False
+):
+    return node.create_subscription(
+        msg_type, topic, callback, qos, event_callbacks=subscription_events(node, topic), raw=raw
     )
 
 
 def make_subscription(
     node: Node, msg_type: Any, topic: str, callback: Callable, qos: QoSProfile, *, raw: bool = False
 ):
-    return node.create_subscription(
-        msg_type, topic, callback, qos, event_callbacks=subscription_events(node, topic), raw=raw
-    )
+    """A subscription with the incompatible-QoS log; with an intra-process bus installed (and
+    not ``raw``), registered on the bus instead, and None is returned."""
+    if _INTRA_PROCESS is not None and not raw:
+        _INTRA_PROCESS.subscribe(node, msg_type, topic, callback, qos, _create_subscription)
+        return None
+    return _create_subscription(node, msg_type, topic, callback, qos, raw=raw)
 
 
 # ---------------------------------------------------------------------------------------------

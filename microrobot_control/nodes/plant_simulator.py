@@ -24,8 +24,11 @@ receiving the applied gradient that answers it.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
+from array import array
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -119,6 +122,17 @@ class PlantSimulator(Node):
             "",
             "vessel phantom YAML the robot moves in ('' = free space, no wall)",
         )
+        self.latency_file = common.declare_str(
+            self,
+            "latency_file",
+            "",
+            "write every step's measurement-to-applied-gradient latency, measured here, and the "
+            "on-time count into this JSON file at shutdown ('' = do not)",
+        )
+        if self.latency_file and not Path(self.latency_file).parent.is_dir():
+            raise common.NodeConfigError(
+                f"latency_file {self.latency_file}: its folder does not exist"
+            )
         if self.get_parameter("use_sim_time").value and self.mode == "lockstep":
             raise common.NodeConfigError(
                 "the lock-step plant is the clock: run it with use_sim_time false"
@@ -180,6 +194,9 @@ class PlantSimulator(Node):
         )
         self.sent_wall: dict[int, float] = {}
         self.latencies: list[float] = []
+        # The whole run's latencies [s], 8 bytes a step, kept only for latency_file.
+        self.all_latencies = array("d")
+        self.first_publish_wall: float | None = None
         self.on_time = 0
         self.late = 0
         self.latest_applied: tuple[int, np.ndarray] | None = None
@@ -237,6 +254,8 @@ class PlantSimulator(Node):
         msg.point.x, msg.point.y, msg.point.z = (float(x) for x in y)
         now = time.perf_counter()
         self.sent_wall.setdefault(stamp_ns, now)
+        if self.first_publish_wall is None:
+            self.first_publish_wall = now
         self.last_publish_wall = now
         self.measure_pub.publish(msg)
 
@@ -283,6 +302,8 @@ class PlantSimulator(Node):
         if sent is not None:
             latency = time.perf_counter() - sent
             self.latencies.append(latency)
+            if self.latency_file:
+                self.all_latencies.append(latency)
         if self.mode == "realtime":
             self.latest_applied = (stamp, u)
             return
@@ -367,6 +388,34 @@ class PlantSimulator(Node):
                 level, message = common.WARN, "robot against the vessel wall"
         self.latencies = []
         self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
+
+    def on_shutdown(self) -> None:
+        self.write_latency_file()
+
+    def write_latency_file(self) -> None:
+        """The latencies measured at the plant: from publishing measurement k to receiving the
+        applied gradient stamped k, on this process's monotonic clock; in real time, also how
+        many steps had their gradient before the next step (``on_time``) and how many not."""
+        if not self.latency_file:
+            return
+        record = {
+            "mode": self.mode,
+            "steps": self.k,
+            "target_rate_hz": self.scenario.sample_rate,
+            # from the first measurement published to the last [s]
+            "wall_s": (
+                self.last_publish_wall - self.first_publish_wall
+                if self.first_publish_wall is not None
+                else 0.0
+            ),
+            "latencies_s": list(self.all_latencies),
+        }
+        if self.mode == "realtime":
+            record.update(on_time=self.on_time, late=self.late)
+        try:
+            Path(self.latency_file).write_text(json.dumps(record), encoding="utf-8")
+        except OSError as exc:
+            self.get_logger().error(f"latency_file {self.latency_file}: {exc.strerror}")
 
 
 def main(args: list[str] | None = None) -> int:

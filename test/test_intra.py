@@ -1,0 +1,142 @@
+"""IntraProcessBus: composed nodes hand messages over in the process, in order, run to
+completion, and everyone outside still gets them through the middleware."""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+from collections.abc import Iterator
+
+import pytest
+import rclpy
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.context import Context
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from microrobot_control.nodes import common
+from microrobot_control.nodes.executor import LeanExecutor
+from microrobot_control.nodes.intra import IntraProcessBus, IntraProcessError, merged_qos
+
+
+@pytest.fixture
+def context() -> Iterator[Context]:
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=random.randint(20, 200))
+    yield ctx
+    common.use_intra_process(None)
+    rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(executor, predicate, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    return bool(predicate())
+
+
+def test_merged_qos_satisfies_every_profile() -> None:
+    merged = merged_qos([common.INPUT_QOS, common.CHAIN_QOS, common.LATEST_QOS])
+    assert merged.reliability == ReliabilityPolicy.RELIABLE
+    assert merged.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert merged.depth == 1000
+    volatile = merged_qos([common.LATEST_QOS, QoSProfile(depth=5)])
+    assert volatile.durability == DurabilityPolicy.VOLATILE and volatile.depth == 5
+    with pytest.raises(ValueError):
+        merged_qos([])
+
+
+def test_hand_over_in_order_without_reentry_and_publish_outside(context: Context) -> None:
+    """A -> 'command' -> B -> 'applied' -> A, fed by an outside 'measured' topic: each callback
+    finishes before the next starts, and an outside node sees 'applied' too."""
+    bus = IntraProcessBus(["command", "applied"])
+    common.use_intra_process(bus)
+    events: list[str] = []
+    busy: list[str] = []
+    try:
+        a = rclpy.create_node("a", context=context)
+        b = rclpy.create_node("b", context=context)
+        command_pub = common.make_publisher(a, Vector3Stamped, "command", common.CHAIN_QOS)
+        applied_pub = common.make_publisher(b, Vector3Stamped, "applied", common.CHAIN_QOS)
+
+        def guarded(name, body):
+            def callback(msg):
+                assert not busy, f"{name} entered while {busy} runs"
+                busy.append(name)
+                events.append(f"{name}:{msg.header.stamp.nanosec}")
+                body(msg)
+                busy.pop()
+
+            return callback
+
+        def a_measured(msg):
+            command_pub.publish(common.vector3_stamped(msg.header.stamp.nanosec, (1, 2, 3)))
+
+        def b_command(msg):
+            applied_pub.publish(msg)
+
+        sub = common.make_subscription(
+            a, PointStamped, "measured", guarded("a.measured", a_measured), common.INPUT_QOS
+        )
+        assert sub is None  # registered on the bus, not a subscription of its own
+        common.make_subscription(
+            b, PointStamped, "measured", guarded("b.measured", lambda m: None), common.CHAIN_QOS
+        )
+        common.make_subscription(
+            b, Vector3Stamped, "command", guarded("b.command", b_command), common.CHAIN_QOS
+        )
+        common.make_subscription(
+            a, Vector3Stamped, "applied", guarded("a.applied", lambda m: None), common.CHAIN_QOS
+        )
+    finally:
+        common.use_intra_process(None)
+    bus.open()
+    with pytest.raises(IntraProcessError, match="after the bus was opened"):
+        bus.subscribe(a, PointStamped, "late", lambda m: None, common.INPUT_QOS, None)
+    # one middleware subscription for the outside topic, none for the local ones
+    assert [s.topic_name for s in a.subscriptions] == ["/measured"]
+    assert list(b.subscriptions) == []
+
+    outside = rclpy.create_node("outside", context=context)
+    seen: list[int] = []
+    outside.create_subscription(
+        Vector3Stamped, "applied", lambda m: seen.append(m.header.stamp.nanosec), common.CHAIN_QOS
+    )
+    measured_pub = outside.create_publisher(PointStamped, "measured", common.CHAIN_QOS)
+    executor = LeanExecutor(context=context)
+    for node in (a, b, outside):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: measured_pub.get_subscription_count() == 1)
+        assert applied_pub.get_subscription_count() == 2  # the outside node and a, locally
+        for k in (1, 2):
+            msg = PointStamped()
+            msg.header.stamp.nanosec = k
+            measured_pub.publish(msg)
+            assert spin_until(executor, lambda k=k: k in seen)
+        assert events == [
+            "a.measured:1",
+            "b.measured:1",
+            "b.command:1",
+            "a.applied:1",
+            "a.measured:2",
+            "b.measured:2",
+            "b.command:2",
+            "a.applied:2",
+        ]
+        assert bus.delivered == 8
+    finally:
+        executor.shutdown()
+        for node in (a, b, outside):
+            node.destroy_node()
+
+
+def test_one_topic_one_type(context: Context) -> None:
+    bus = IntraProcessBus([])
+    node = rclpy.create_node("a", context=context)
+    bus.subscribe(node, PointStamped, "x", lambda m: None, common.INPUT_QOS, None)
+    with pytest.raises(IntraProcessError, match="PointStamped and Vector3Stamped"):
+        bus.subscribe(node, Vector3Stamped, "x", lambda m: None, common.INPUT_QOS, None)
+    node.destroy_node()
