@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yaml
 from _common import write_json
 
 from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
@@ -83,6 +84,13 @@ def cpu_per_node(out: Path) -> dict[str, float]:
         if len(points) >= 2:
             (t0, c0), (t1, c1) = points[0], points[-1]
             shares[name] = (c1 - c0) / max((t1 - t0) * 1e-9, 1e-9)
+    # The recorder's own figure, from the bag's metadata: over its whole life, start-up
+    # (imports, about a CPU second) included, so a little high for a short run.
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())
+    custom = meta["rosbag2_bagfile_information"].get("custom_data") or {}
+    if "recorder_cpu_s" in custom:
+        wall = float(custom["recorder_wall_s"])
+        shares["bag_recorder"] = float(custom["recorder_cpu_s"]) / max(wall, 1e-9)
     return shares
 
 

@@ -225,6 +225,10 @@ class RawBagWriter:
         writer.write(connection, int(log_time_ns), data)
         self.counts[topic] += 1
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Store ``key: value`` under ``custom_data`` in ``metadata.yaml`` (before ``close``)."""
+        self._open().set_custom_data(str(key), str(value))
+
     def close(self) -> None:
         """Finish the storage file and write ``metadata.yaml`` (again: no-op)."""
         writer, self._writer = self._writer, None

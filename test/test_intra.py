@@ -140,3 +140,59 @@ def test_one_topic_one_type(context: Context) -> None:
     with pytest.raises(IntraProcessError, match="PointStamped and Vector3Stamped"):
         bus.subscribe(node, Vector3Stamped, "x", lambda m: None, common.INPUT_QOS, None)
     node.destroy_node()
+
+
+class _FakeNode:
+    def resolve_topic_name(self, topic: str) -> str:
+        return "/" + topic
+
+
+class _FakePublisher:
+    def __init__(self, topic: str, log: list) -> None:
+        self.topic, self.log = topic, log
+
+    def publish(self, msg) -> None:
+        self.log.append(("middleware", self.topic, msg))
+
+
+def test_deferred_topics_leave_the_process_after_the_hand_offs() -> None:
+    """The estimate reaches the controller at once and the middleware last: the gradient the
+    controller's hand-off causes is published first."""
+    log: list = []
+    node = _FakeNode()
+    bus = IntraProcessBus(["estimate", "gradient"], deferred_topics=["estimate"])
+    estimate = bus.publisher(node, "estimate", _FakePublisher("estimate", log))
+    gradient = bus.publisher(node, "gradient", _FakePublisher("gradient", log))
+
+    def controller(msg) -> None:
+        log.append(("local", "estimate", msg))
+        gradient.publish(msg + 1)
+
+    bus.subscribe(node, int, "estimate", controller, common.CHAIN_QOS, None)
+    bus.open()
+    estimate.publish(1)
+    assert log == [
+        ("local", "estimate", 1),
+        ("middleware", "gradient", 2),
+        ("middleware", "estimate", 1),
+    ]
+    with pytest.raises(ValueError, match="clock are not local topics"):
+        IntraProcessBus(["estimate"], deferred_topics=["clock"])
+
+
+def test_a_failing_hand_off_leaves_nothing_queued() -> None:
+    log: list = []
+    node = _FakeNode()
+    bus = IntraProcessBus(["estimate"], deferred_topics=["estimate"])
+    estimate = bus.publisher(node, "estimate", _FakePublisher("estimate", log))
+
+    def broken(msg) -> None:
+        raise RuntimeError("controller bug")
+
+    bus.subscribe(node, int, "estimate", broken, common.CHAIN_QOS, None)
+    bus.open()
+    with pytest.raises(RuntimeError, match="controller bug"):
+        estimate.publish(1)
+    assert log == []
+    bus.deliver("/other", 2)  # the bus still works, and the failed publication is gone
+    assert log == []

@@ -183,6 +183,7 @@ class BagRecorder(Node):
         except bags.BagError as exc:
             raise common.NodeConfigError(str(exc)) from None
         self.out = out
+        self.started = time.monotonic()
         self.counts: dict[str, int] = {}
         self.subs: dict[str, Any] = {}
         self.resolved: dict[str, str] = {}  # contract name -> topic name in the bag
@@ -259,6 +260,10 @@ class BagRecorder(Node):
         for name, topic in self.resolved.items():
             if not writer.has_topic(topic):
                 self._add_topic(name, topic, from_graph=False)
+        # What recording cost, for the benchmarks (the recorder has no diagnostics of its own:
+        # it would record them).
+        writer.set_custom_data("recorder_cpu_s", f"{time.process_time():.4f}")
+        writer.set_custom_data("recorder_wall_s", f"{time.monotonic() - self.started:.4f}")
         self.writer = None
         writer.close()
         total = sum(self.counts.values())

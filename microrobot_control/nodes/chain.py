@@ -24,12 +24,14 @@ from .observer import ObserverNode
 
 #: What the three composed nodes send each other.
 LOCAL_TOPICS = (common.STATE_ESTIMATE, common.GRADIENT_COMMAND, common.APPLIED_GRADIENT)
+#: Published for the recorder and other observers once the step's gradient is out.
+DEFERRED_TOPICS = (common.STATE_ESTIMATE, common.GRADIENT_COMMAND)
 
 
 def _build() -> list:
     if os.environ.get("MICROROBOT_INTRA_PROCESS", "1") == "0":
         return [ObserverNode(), ControllerNode(), CoilDriver()]
-    bus = IntraProcessBus(LOCAL_TOPICS)
+    bus = IntraProcessBus(LOCAL_TOPICS, deferred_topics=DEFERRED_TOPICS)
     common.use_intra_process(bus)
     try:
         nodes = [ObserverNode(), ControllerNode(), CoilDriver()]

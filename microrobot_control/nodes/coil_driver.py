@@ -154,6 +154,7 @@ class CoilDriver(Node):
         if self.allocator is not None:
             self.count["coil_limited"] = 0
         self.fault = ""
+        self.fault_log = common.FaultLog(self.get_logger(), prefix="zero gradient: ")
         self.last_stamp: int | None = None
         self.last_command_wall = None
         self.applied_nonzero = False
@@ -192,16 +193,16 @@ class CoilDriver(Node):
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         now = self.get_clock().now().nanoseconds
         self.last_command_wall = self.get_clock().now()
-        fault = ""
+        fault = detail = ""
         if not np.all(np.isfinite(u)):
             fault = "non-finite gradient command"
         elif stamp - now > self.future_tolerance * 1e9:
-            fault = f"command from the future ({(stamp - now) * 1e-9:.3f} s ahead)"
+            fault, detail = "command from the future", f"{(stamp - now) * 1e-9:.3f} s ahead"
         elif not self.lockstep and now - stamp > self.timeout * 1e9:
-            fault = f"stale command ({(now - stamp) * 1e-9:.4f} s old)"
+            fault, detail = "stale command", f"{(now - stamp) * 1e-9:.4f} s old"
         if fault:
             self.count["refused"] += 1
-            self.fail(fault)
+            self.fail(fault, detail)
             self.publish(stamp, np.zeros(3))
             return
         applied = saturate(u, self.u_max, self.policy)
@@ -247,7 +248,7 @@ class CoilDriver(Node):
             )
         except (ValueError, MicrorobotError) as exc:
             self.count["refused"] += 1
-            self.fail(f"allocation failed: {exc}")
+            self.fail("allocation failed", str(exc))
             self.publish(stamp, np.zeros(3))
             return
         if result.saturated:
@@ -261,30 +262,30 @@ class CoilDriver(Node):
         age = (self.get_clock().now() - self.last_command_wall).nanoseconds
         if age > self.timeout * 1e9:
             self.count["watchdog_zeros"] += 1
-            self.fail(f"no gradient command for {age * 1e-9:.3f} s")
+            self.fail("no gradient command", f"{age * 1e-9:.3f} s")
             self.publish(self.get_clock().now().nanoseconds, np.zeros(3))
 
-    def fail(self, fault: str) -> None:
-        if fault != self.fault:
-            self.get_logger().error(f"zero gradient: {fault}")
-        self.fault = fault
+    def fail(self, kind: str, detail: str = "") -> None:
+        self.fault = self.fault_log(kind, detail)
 
     def publish(self, stamp: int, u: np.ndarray, currents: np.ndarray | None = None) -> None:
         """Publish the applied gradient (and, with the coil model, the currents behind it:
-        zero unless given) and heat the coils for one period with those currents."""
-        if self.allocator is not None:
-            self.currents = self.zero_currents if currents is None else currents
-            self.thermal.step(self.currents)
-            state = JointState()
-            state.header.stamp = common.ns_to_stamp(stamp)
-            state.name = list(self.coils.names)
-            state.effort = [float(i) for i in self.currents]
-            self.currents_pub.publish(state)
+        zero unless given) and heat the coils for one period with those currents.
+
+        The gradient goes first: the plant waits for it, the currents are a record."""
         msg = common.vector3_stamped(stamp, u)
         self.pub.publish(msg)
         self.last_stamp = stamp
         self.applied_nonzero = bool(np.any(u != 0.0))
         self.count["applied"] += 1
+        if self.allocator is not None:
+            self.currents = self.zero_currents if currents is None else currents
+            self.thermal.step(self.currents)
+            state = JointState()
+            state.header.stamp = msg.header.stamp
+            state.name = list(self.coils.names)
+            state.effort = [float(i) for i in self.currents]
+            self.currents_pub.publish(state)
 
     def on_shutdown(self) -> None:
         """Leave the coils at zero: the last word of the driver is a zero gradient."""

@@ -182,6 +182,7 @@ class ControllerNode(Node):
             "duplicates": 0,
         }
         self.fault = ""
+        self.fault_log = common.FaultLog(self.get_logger(), prefix="zero gradient: ")
         self.hold: np.ndarray | None = None
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
@@ -270,17 +271,18 @@ class ControllerNode(Node):
                 self.hold = np.zeros((3, 3))
                 self.hold[0] = y
                 self.get_logger().warning("no reference yet: holding the first measured position")
+        detail = ""
         if y is None:
             fault = "no fresh measurement"
         elif newest is None:
             pass
         elif stamp - newest > self.reference_timeout * 1e9:
-            fault = f"reference stale by {(stamp - newest) * 1e-9:.3f} s"
+            fault, detail = "reference stale", f"{(stamp - newest) * 1e-9:.3f} s"
         now = self.get_clock().now().nanoseconds
         if not fault and now - stamp > self.input_timeout * 1e9:
-            fault = f"estimate stale by {(now - stamp) * 1e-9:.4f} s"
+            fault, detail = "estimate stale", f"{(now - stamp) * 1e-9:.4f} s"
         if fault:
-            self.zero(stamp, fault)
+            self.zero(stamp, fault, detail)
             return
         dt = None
         if self.last_stamp is not None:
@@ -302,10 +304,8 @@ class ControllerNode(Node):
         self.publish(stamp, u)
         self.reference.forget_before(stamp)
 
-    def zero(self, stamp: int, fault: str) -> None:
-        if fault != self.fault:
-            self.get_logger().error(f"zero gradient: {fault}")
-        self.fault = fault
+    def zero(self, stamp: int, kind: str, detail: str = "") -> None:
+        self.fault = self.fault_log(kind, detail)
         self.count["zero_commands"] += 1
         self.publish(stamp, np.zeros(3))
 

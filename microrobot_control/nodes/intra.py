@@ -10,7 +10,10 @@ one middleware subscription for the whole process instead of one per node, and f
 
 Delivery runs to completion: a callback that publishes queues the hand-offs, and they run, in
 publication order, once the callback has returned, so no node is re-entered while it works.
-Receivers get the publisher's message object and must not change it.
+Receivers get the publisher's message object and must not change it. The middleware copy of a
+*deferred* topic (one that only observers outside need, such as the state estimate once the
+controller has it in the process) is published after the hand-offs have run, so that what the
+plant waits for (the applied gradient) leaves the process first.
 """
 
 from __future__ import annotations
@@ -58,9 +61,12 @@ def merged_qos(profiles: Iterable[QoSProfile]) -> QoSProfile:
 class LocalPublisher:
     """A middleware publisher that also hands each message to the bus's local subscribers."""
 
-    def __init__(self, bus: IntraProcessBus, topic: str, publisher: Any) -> None:
+    def __init__(
+        self, bus: IntraProcessBus, topic: str, publisher: Any, *, deferred: bool = False
+    ) -> None:
         self._bus = bus
         self._topic = topic
+        self._deferred = deferred
         self.publisher = publisher
 
     @property
@@ -68,7 +74,10 @@ class LocalPublisher:
         return self._topic
 
     def publish(self, msg: Any) -> None:
-        self.publisher.publish(msg)
+        if self._deferred:
+            self._bus.defer(self.publisher.publish, msg)
+        else:
+            self.publisher.publish(msg)
         self._bus.deliver(self._topic, msg)
 
     def get_subscription_count(self) -> int:
@@ -85,13 +94,20 @@ class IntraProcessBus:
         Relative topic names published by one of the composed nodes; their subscribers in the
         process get the messages directly. Any other topic a composed node subscribes to is
         an outside input and gets one shared middleware subscription (made by :meth:`open`).
+    deferred_topics : iterable of str, keyword-only
+        Local topics whose middleware publication waits until the hand-offs have run.
 
     Use: build the nodes with the bus installed (:func:`microrobot_control.nodes.common.
     use_intra_process`), then call :meth:`open` before spinning.
     """
 
-    def __init__(self, local_topics: Iterable[str]) -> None:
+    def __init__(self, local_topics: Iterable[str], *, deferred_topics: Iterable[str] = ()) -> None:
         self._local_names = set(local_topics)
+        self._deferred_names = set(deferred_topics)
+        if not self._deferred_names <= self._local_names:
+            extra = ", ".join(sorted(self._deferred_names - self._local_names))
+            raise ValueError(f"deferred topics {extra} are not local topics")
+        self._after: deque[tuple[Callable[[Any], None], Any]] = deque()
         self._local: dict[str, list[Callable[[Any], None]]] = {}
         self._inbound: dict[str, _Inbound] = {}
         self._queue: deque[tuple[Callable[[Any], None], Any]] = deque()
@@ -106,7 +122,7 @@ class IntraProcessBus:
     def publisher(self, node: Node, topic: str, publisher: Any) -> LocalPublisher:
         resolved = node.resolve_topic_name(topic)
         self._local.setdefault(resolved, [])
-        return LocalPublisher(self, resolved, publisher)
+        return LocalPublisher(self, resolved, publisher, deferred=topic in self._deferred_names)
 
     def subscribe(
         self,
@@ -165,6 +181,10 @@ class IntraProcessBus:
     def _enqueue(self, callback: Callable[[Any], None], msg: Any) -> None:
         self._queue.append((callback, msg))
 
+    def defer(self, publish: Callable[[Any], None], msg: Any) -> None:
+        """Run ``publish(msg)`` once the hand-offs queued now (and those they cause) have run."""
+        self._after.append((publish, msg))
+
     def _run(self) -> None:
         if self._delivering:
             return  # the outer _run picks it up once the running callback returns
@@ -174,6 +194,11 @@ class IntraProcessBus:
                 callback, msg = self._queue.popleft()
                 self.delivered += 1
                 callback(msg)
+            while self._after:
+                publish, msg = self._after.popleft()
+                publish(msg)
         finally:
             self._delivering = False
-            self._queue.clear()  # after an exception, no stale hand-off survives
+            # after an exception, no stale hand-off or publication survives
+            self._queue.clear()
+            self._after.clear()

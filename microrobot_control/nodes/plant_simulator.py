@@ -235,6 +235,18 @@ class PlantSimulator(Node):
             self.clock_pub.publish(Clock(clock=stamp))
         p = self.plant.state[:, 0]
         v = self.plant.state[:, 1]
+        y = p + noise
+        msg = PointStamped()
+        msg.header.stamp = stamp
+        msg.header.frame_id = common.VESSEL_FRAME
+        msg.point.x, msg.point.y, msg.point.z = (float(x) for x in y)
+        now = time.perf_counter()
+        self.sent_wall.setdefault(stamp_ns, now)
+        if self.first_publish_wall is None:
+            self.first_publish_wall = now
+        self.last_publish_wall = now
+        self.measure_pub.publish(msg)
+        # The truth after the measurement: the chain waits for the measurement only.
         truth = Odometry()
         truth.header.stamp = stamp
         truth.header.frame_id = common.VESSEL_FRAME
@@ -247,17 +259,6 @@ class PlantSimulator(Node):
             float(x) for x in v
         )
         self.truth_pub.publish(truth)
-        y = p + noise
-        msg = PointStamped()
-        msg.header.stamp = stamp
-        msg.header.frame_id = common.VESSEL_FRAME
-        msg.point.x, msg.point.y, msg.point.z = (float(x) for x in y)
-        now = time.perf_counter()
-        self.sent_wall.setdefault(stamp_ns, now)
-        if self.first_publish_wall is None:
-            self.first_publish_wall = now
-        self.last_publish_wall = now
-        self.measure_pub.publish(msg)
 
     def advance(self, u: np.ndarray) -> None:
         w, _ = self._signals()
@@ -347,8 +348,14 @@ class PlantSimulator(Node):
                 self.late += 1
             self.advance(u)
         self.last_stamp = now_ns
-        for old in [s for s in self.sent_wall if s < now_ns - int(1e9)]:
-            del self.sent_wall[old]
+        # Unanswered steps older than 1 s are dropped from the front: stamps go in increasing
+        # (the dict keeps insertion order), so this is O(1) a tick, not a scan of 1000 entries.
+        cutoff = now_ns - 1_000_000_000
+        while self.sent_wall:
+            oldest = next(iter(self.sent_wall))
+            if oldest >= cutoff:
+                break
+            del self.sent_wall[oldest]
         self.publish_step(now_ns)
         if self.duration > 0.0 and self.k * self.scenario.dt >= self.duration:
             self.done = True
