@@ -51,10 +51,14 @@ def plant_timing(out: Path) -> dict[str, float]:
     record = json.loads((out / "plant_latency.json").read_text())
     lat = np.asarray(record["latencies_s"], dtype=float)
     wall = float(record["wall_s"])
+    # The loop's rate: measurements published per second (real time: at most one a step, the
+    # physics advancing through any the loop was too late for; lock-step: one a step).
+    measurements = int(record.get("measurements", record["steps"]))
     numbers = {
         "steps": int(record["steps"]),
+        "measurements": measurements,
         "wall_s": wall,
-        "rate_hz": record["steps"] / wall if wall > 0 else float("nan"),
+        "rate_hz": measurements / wall if wall > 0 else float("nan"),
         "answered": int(lat.size),
         "latency_p50_s": float(np.percentile(lat, 50)) if lat.size else float("nan"),
         "latency_p99_s": float(np.percentile(lat, 99)) if lat.size else float("nan"),

@@ -92,6 +92,7 @@ def main() -> int:
             "target_rate_hz": 1000.0,
             "rate_hz": timing["rate_hz"],
             "steps": timing["steps"],
+            "measurements": timing["measurements"],
             "on_time_fraction": timing["on_time_fraction"],
             "missed_steps": timing["missed_steps"],
             "latency_p50_s": timing["latency_p50_s"],

@@ -9,7 +9,7 @@ plant_simulator:
     mode: lockstep          # lockstep | realtime
     seed: -1                # -1: the scenario's seed
     duration: 0.0           # [s] 0: until stopped (run_graph stops it when the bag ends)
-    min_subscribers: 3      # lock-step: observer, controller and recorder on measured_position
+    min_subscribers: 3      # run_graph sets it to the subscribers it starts on measured_position
     start_delay: 0.5        # [s] wall, after the subscribers matched, for the rest of discovery
     retry_period: 0.25      # [s] wall, lock-step: republish an unanswered step
     clock_period: 0.01      # [s] sim, lock-step: /clock every 10 steps (0: every step)

@@ -9,6 +9,7 @@ the nodes as processes and check that a bad configuration ends with one line and
 from __future__ import annotations
 
 import copy
+import json
 import math
 import os
 import random
@@ -620,6 +621,52 @@ def test_plant_lockstep_steps_and_retries(graph: Graph, scenario) -> None:
 
     applied.publish(vector_msg(MS, np.zeros(3)))
     assert graph.spin_until(lambda: stamped(truths, 2 * MS))
+
+
+def test_plant_realtime_world_keeps_wall_time_and_answers_count(
+    graph: Graph, tmp_path: Path
+) -> None:
+    """Real time: the physics advances a step per period of wall time whether or not anyone
+    answers; measurements are stamped on the step grid; a gradient that answers the step's own
+    measurement before the next step counts as on time, a missing one as late."""
+    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION, common.LATEST_QOS)
+    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
+    latency_file = tmp_path / "latency.json"
+    node = graph.add(
+        plant_node(
+            graph,
+            Parameter("mode", Parameter.Type.STRING, "realtime"),
+            Parameter("latency_file", Parameter.Type.STRING, str(latency_file)),
+        )
+    )
+    graph.matched(applied)
+    answered: set[int] = set()
+
+    def answer_some() -> bool:
+        # answer every measurement seen so far, but only those of even steps
+        for m in list(measurements):
+            stamp = stamp_ns(m)
+            if stamp not in answered and ((stamp - node.t0_ns) // MS) % 2 == 0:
+                answered.add(stamp)
+                applied.publish(vector_msg(stamp, np.zeros(3)))
+        return node.k >= 400
+
+    start = time.monotonic()
+    assert graph.spin_until(answer_some, timeout=10.0)
+    elapsed = time.monotonic() - start
+    node.on_shutdown()
+    # the world kept wall time: about a step a millisecond since it started
+    assert node.k >= 400 and node.k <= 1000 * elapsed + 50
+    stamps = np.array([stamp_ns(m) for m in measurements])
+    assert np.all((stamps - node.t0_ns) % MS == 0) and np.all(np.diff(stamps) > 0)
+    record = json.loads(latency_file.read_text())
+    assert record["mode"] == "realtime" and record["steps"] == node.k
+    assert record["on_time"] + record["late"] == record["steps"]
+    assert record["late"] >= record["steps"] // 2 - 5  # the odd steps were never answered
+    assert record["measurements"] == node.published >= len(measurements)
+    # one latency per answer received (the last few may still be in flight at shutdown)
+    assert len(answered) - 5 <= len(record["latencies_s"]) <= len(answered)
+    assert len(answered) >= 20
 
 
 def test_plant_in_the_phantom_latches_markers_and_holds_the_wall(graph: Graph, scenario) -> None:

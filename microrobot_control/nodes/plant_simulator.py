@@ -9,9 +9,12 @@ and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
   step that gets no answer within ``retry_period`` (wall time) is published again (the other
   nodes answer a repeated stamp idempotently), which also covers the start-up, while discovery
   completes. This node is the clock: it runs on wall time itself (``use_sim_time`` false).
-* **real time** (``mode: realtime``): a wall-clock timer at the scenario's rate advances the
-  plant with the latest applied gradient (zero when it is older than ``gradient_timeout``) and
-  publishes the measurement stamped with the wall clock.
+* **real time** (``mode: realtime``): a thread on absolute wall-clock deadlines advances the
+  plant one period per step with the latest applied gradient (zero when it is older than
+  ``gradient_timeout``) and publishes the measurement stamped with the step's wall-clock time.
+  A late loop still advances the physics through every step it missed and publishes only the
+  newest measurement (diagnostics count the skipped ones): simulated time keeps up with wall
+  time whatever the rest of the graph does.
 
 With ``phantom_file`` the robot moves inside that vessel phantom: the wall contact and, if the
 scenario's ``wall`` settings enable them, the near-wall forces (:mod:`microrobot_control.wall`);
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 from array import array
 from pathlib import Path
@@ -193,6 +197,7 @@ class PlantSimulator(Node):
             common.CHAIN_QOS if self.mode == "lockstep" else common.LATEST_QOS,
         )
         self.sent_wall: dict[int, float] = {}
+        self.sent_lock = threading.Lock()  # the real-time loop and the executor share it
         self.latencies: list[float] = []
         # The whole run's latencies [s], 8 bytes a step, kept only for latency_file.
         self.all_latencies = array("d")
@@ -210,7 +215,11 @@ class PlantSimulator(Node):
             self.create_timer(0.01, self.lockstep_tick)
         else:
             self.create_timer(0.01, self.realtime_start)
-            self.realtime_timer = None
+        self.realtime_loop: threading.Thread | None = None
+        self.stop_loop = threading.Event()
+        self.t0_ns = 0
+        self.published = 0  # measurements published (real time: at most one a step)
+        self.skipped = 0  # real time: steps whose measurement was never published (late loop)
         self.get_logger().info(
             f"plant ready: {self.mode}, {sc.sample_rate:g} Hz, seed "
             f"{sc.seed if seed < 0 else seed}, robot {robot.source}"
@@ -241,7 +250,8 @@ class PlantSimulator(Node):
         msg.header.frame_id = common.VESSEL_FRAME
         msg.point.x, msg.point.y, msg.point.z = (float(x) for x in y)
         now = time.perf_counter()
-        self.sent_wall.setdefault(stamp_ns, now)
+        with self.sent_lock:
+            self.sent_wall.setdefault(stamp_ns, now)
         if self.first_publish_wall is None:
             self.first_publish_wall = now
         self.last_publish_wall = now
@@ -299,7 +309,8 @@ class PlantSimulator(Node):
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         if not np.all(np.isfinite(u)):
             u = np.zeros(3)
-        sent = self.sent_wall.pop(stamp, None)
+        with self.sent_lock:
+            sent = self.sent_wall.pop(stamp, None)
         if sent is not None:
             latency = time.perf_counter() - sent
             self.latencies.append(latency)
@@ -324,41 +335,75 @@ class PlantSimulator(Node):
     # -- real time --------------------------------------------------------------------------------
     def realtime_start(self) -> None:
         """Start the wall-clock loop once the graph is there, as in lock-step."""
-        if self.realtime_timer is not None:
+        if self.realtime_loop is not None:
             return
         if not self.graph_ready(time.perf_counter()):
             return
         self.started = True
         self.get_logger().info(f"subscribers matched: stepping at {self.scenario.sample_rate:g} Hz")
-        self.realtime_timer = self.create_timer(self.scenario.dt, self.realtime_tick)
+        self.realtime_loop = threading.Thread(
+            target=self.run_realtime, name="plant_realtime", daemon=True
+        )
+        self.realtime_loop.start()
 
-    def realtime_tick(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
+    def run_realtime(self) -> None:
+        """The world does not wait: step k happens at t0 + k dt of wall time whatever the
+        graph does. A thread on absolute deadlines (an rclpy 1 ms timer fell to about 600 Hz
+        on a loaded 2-core machine, and every late tick slowed the simulated world with it).
+        When the loop is late it advances the physics through every step it missed, with the
+        gradient then in force, and publishes only the newest measurement: a camera that
+        drops frames. The executor keeps the applied_gradient subscription."""
+        dt_s = self.scenario.dt
+        t0 = time.perf_counter()
+        self.t0_ns = self.get_clock().now().nanoseconds
+        while not self.stop_loop.is_set() and not self.done:
+            try:
+                self.realtime_step(int((time.perf_counter() - t0) / dt_s))
+            except Exception as exc:  # noqa: BLE001 - the loop must not die silently
+                self.get_logger().error(f"plant real-time loop stopped: {exc}")
+                self.exit_status = 1
+                self.done = True
+                return
+            wait = t0 + (self.k + 1) * dt_s - time.perf_counter()
+            if wait > 0.0:
+                time.sleep(wait)
+
+    def realtime_step(self, due: int) -> None:
+        """Advance the plant to step ``due`` and publish its measurement."""
         if self.last_stamp is not None:  # every tick but the first advances the plant
-            u = np.zeros(3)
-            if self.latest_applied is not None:
-                stamp, value = self.latest_applied
-                if now_ns - stamp <= self.gradient_timeout * 1e9:
-                    u = value
-                if stamp == self.last_stamp:
-                    self.on_time += 1
+            while self.k < due:
+                stamp = self.t0_ns + self.k * self.dt_ns
+                u = np.zeros(3)
+                applied = self.latest_applied
+                if applied is not None:
+                    applied_stamp, value = applied
+                    if stamp + self.dt_ns - applied_stamp <= self.gradient_timeout * 1e9:
+                        u = value
+                    # on time: this step's own measurement was answered before the next step
+                    if applied_stamp == stamp and self.last_stamp == stamp:
+                        self.on_time += 1
+                    else:
+                        self.late += 1
                 else:
                     self.late += 1
-            else:
-                self.late += 1
-            self.advance(u)
-        self.last_stamp = now_ns
-        # Unanswered steps older than 1 s are dropped from the front: stamps go in increasing
-        # (the dict keeps insertion order), so this is O(1) a tick, not a scan of 1000 entries.
-        cutoff = now_ns - 1_000_000_000
-        while self.sent_wall:
-            oldest = next(iter(self.sent_wall))
-            if oldest >= cutoff:
-                break
-            del self.sent_wall[oldest]
-        self.publish_step(now_ns)
-        if self.duration > 0.0 and self.k * self.scenario.dt >= self.duration:
-            self.done = True
+                self.advance(u)
+                if self.duration > 0.0 and self.k * self.scenario.dt >= self.duration:
+                    self.done = True
+                    return
+            self.skipped = self.k - self.published
+        stamp_ns = self.t0_ns + self.k * self.dt_ns
+        self.last_stamp = stamp_ns
+        cutoff = stamp_ns - 1_000_000_000
+        with self.sent_lock:
+            # Unanswered steps older than 1 s go, from the front: stamps go in increasing (the
+            # dict keeps insertion order), so this is O(1) a tick, not a scan of 1000 entries.
+            while self.sent_wall:
+                oldest = next(iter(self.sent_wall))
+                if oldest >= cutoff:
+                    break
+                del self.sent_wall[oldest]
+        self.publish_step(stamp_ns)
+        self.published += 1
 
     # -- diagnostics -------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
@@ -380,7 +425,7 @@ class PlantSimulator(Node):
                 latency_max_ms=round(float(lat.max()), 4),
             )
         if self.mode == "realtime":
-            values.update(on_time=self.on_time, late=self.late)
+            values.update(on_time=self.on_time, late=self.late, skipped_measurements=self.skipped)
         level = common.OK
         waiting = not self.started
         message = "waiting for subscribers" if waiting else "stepping"
@@ -397,6 +442,9 @@ class PlantSimulator(Node):
         self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
 
     def on_shutdown(self) -> None:
+        self.stop_loop.set()
+        if self.realtime_loop is not None and self.realtime_loop.is_alive():
+            self.realtime_loop.join(timeout=2.0)
         self.write_latency_file()
 
     def write_latency_file(self) -> None:
@@ -418,7 +466,7 @@ class PlantSimulator(Node):
             "latencies_s": list(self.all_latencies),
         }
         if self.mode == "realtime":
-            record.update(on_time=self.on_time, late=self.late)
+            record.update(on_time=self.on_time, late=self.late, measurements=self.published)
         try:
             Path(self.latency_file).write_text(json.dumps(record), encoding="utf-8")
         except OSError as exc:
