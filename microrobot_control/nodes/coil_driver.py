@@ -30,6 +30,7 @@ from sensor_msgs.msg import JointState
 from ..config import config_path, load_robot
 from ..errors import MicrorobotError
 from . import common
+from .raw_messages import CdrTemplate
 
 
 def saturate(u: np.ndarray, u_max: float, policy: str) -> np.ndarray:
@@ -183,6 +184,11 @@ class CoilDriver(Node):
             cache = FieldCache.for_phantom(self.coils, phantom)
             self.allocator = Allocator(self.coils, cache, bias_field=bias_field, policy=self.policy)
             self.thermal = ThermalModel(self.coils, dt=sample_period)
+            # Published as a filled CDR template (no node reads it in the process).
+            self.currents_cdr = CdrTemplate(
+                JointState(name=list(self.coils.names), effort=[0.0] * len(self.coils)),
+                [f"effort[{i}]" for i in range(len(self.coils))],
+            )
         except (MicrorobotError, ValueError) as exc:
             raise common.NodeConfigError(str(exc)) from None
         self.zero_currents = np.zeros(len(self.coils))
@@ -194,7 +200,7 @@ class CoilDriver(Node):
         now = self.get_clock().now().nanoseconds
         self.last_command_wall = self.get_clock().now()
         fault = detail = ""
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             fault = "non-finite gradient command"
         elif stamp - now > self.future_tolerance * 1e9:
             fault, detail = "command from the future", f"{(stamp - now) * 1e-9:.3f} s ahead"
@@ -206,7 +212,7 @@ class CoilDriver(Node):
             self.publish(stamp, np.zeros(3))
             return
         applied = saturate(u, self.u_max, self.policy)
-        if np.any(applied != u):
+        if (applied != u).any():
             self.count["saturated"] += 1
         if self.allocator is not None:
             position = self.positions.pop(stamp, None) if self.lockstep else self.position
@@ -225,7 +231,7 @@ class CoilDriver(Node):
 
     def on_measurement(self, msg: PointStamped) -> None:
         p = np.array([msg.point.x, msg.point.y, msg.point.z])
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             return
         stamp = common.stamp_to_ns(msg.header.stamp)
         self.position = p
@@ -276,16 +282,12 @@ class CoilDriver(Node):
         msg = common.vector3_stamped(stamp, u)
         self.pub.publish(msg)
         self.last_stamp = stamp
-        self.applied_nonzero = bool(np.any(u != 0.0))
+        self.applied_nonzero = bool((u != 0.0).any())
         self.count["applied"] += 1
         if self.allocator is not None:
             self.currents = self.zero_currents if currents is None else currents
             self.thermal.step(self.currents)
-            state = JointState()
-            state.header.stamp = msg.header.stamp
-            state.name = list(self.coils.names)
-            state.effort = [float(i) for i in self.currents]
-            self.currents_pub.publish(state)
+            self.currents_pub.publish(self.currents_cdr.fill(stamp, self.currents.tolist()))
 
     def on_shutdown(self) -> None:
         """Leave the coils at zero: the last word of the driver is a zero gradient."""

@@ -41,6 +41,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -140,8 +141,6 @@ def ns_to_stamp(ns: int) -> Time:
 
 def vector3_stamped(stamp_ns: int, u: Sequence[float]) -> Any:
     """A ``geometry_msgs/Vector3Stamped`` in frame ``vessel`` (a gradient [T/m])."""
-    from geometry_msgs.msg import Vector3Stamped
-
     msg = Vector3Stamped()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = VESSEL_FRAME

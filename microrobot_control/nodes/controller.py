@@ -205,7 +205,7 @@ class ControllerNode(Node):
         if point.accelerations:
             lin = point.accelerations[0].linear
             value[2] = (lin.x, lin.y, lin.z)
-        if not np.all(np.isfinite(value)):
+        if not np.isfinite(value).all():
             self.count["refused_inputs"] += 1
             return
         self.reference.add(common.stamp_to_ns(msg.header.stamp), value)
@@ -291,9 +291,7 @@ class ControllerNode(Node):
         self.command(stamp, p_hat, v_hat, y, ref, dt=dt)
 
     def command(self, stamp, p_hat, v_hat, y, ref, *, dt: float | None = None) -> None:
-        if not (
-            np.all(np.isfinite(p_hat)) and np.all(np.isfinite(v_hat)) and np.all(np.isfinite(y))
-        ):
+        if not (np.isfinite(p_hat).all() and np.isfinite(v_hat).all() and np.isfinite(y).all()):
             self.count["refused_inputs"] += 1
             self.zero(stamp, "non-finite estimate or measurement")
             return

@@ -119,7 +119,7 @@ class ObserverNode(Node):
     def on_measurement(self, msg: PointStamped) -> None:
         y = np.array([msg.point.x, msg.point.y, msg.point.z])
         stamp = common.stamp_to_ns(msg.header.stamp)
-        if not np.all(np.isfinite(y)):
+        if not np.isfinite(y).all():
             self.count["refused_measurements"] += 1
             return
         if self.last_stamp is not None and stamp <= self.last_stamp:
@@ -140,7 +140,7 @@ class ObserverNode(Node):
     def on_applied(self, msg: Vector3Stamped) -> None:
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         stamp = common.stamp_to_ns(msg.header.stamp)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             self.count["refused_gradients"] += 1
             u = np.zeros(3)  # the coil driver never applies a non-finite gradient
         if not self.lockstep:

@@ -48,6 +48,7 @@ from ..plant import MicrorobotPlant, ScenarioSignals
 from ..vessel import load_phantom
 from ..wall import WallModel
 from . import common
+from .raw_messages import CdrTemplate
 from .vessel_markers import phantom_markers
 
 
@@ -172,6 +173,18 @@ class PlantSimulator(Node):
         self.truth_pub = common.make_publisher(
             self, Odometry, common.GROUND_TRUTH, common.CHAIN_QOS
         )
+        # Both go out as filled CDR templates: a quarter of the cost of message objects.
+        point = PointStamped()
+        point.header.frame_id = common.VESSEL_FRAME
+        self.measure_cdr = CdrTemplate(point, ["point.x", "point.y", "point.z"])
+        truth = Odometry()
+        truth.header.frame_id = common.VESSEL_FRAME
+        truth.child_frame_id = "microrobot"
+        truth.pose.pose.orientation.w = 1.0
+        self.truth_cdr = CdrTemplate(
+            truth,
+            [f"pose.pose.position.{a}" for a in "xyz"] + [f"twist.twist.linear.{a}" for a in "xyz"],
+        )
         self.diag_pub = common.make_publisher(
             self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
         )
@@ -245,30 +258,15 @@ class PlantSimulator(Node):
         p = self.plant.state[:, 0]
         v = self.plant.state[:, 1]
         y = p + noise
-        msg = PointStamped()
-        msg.header.stamp = stamp
-        msg.header.frame_id = common.VESSEL_FRAME
-        msg.point.x, msg.point.y, msg.point.z = (float(x) for x in y)
         now = time.perf_counter()
         with self.sent_lock:
             self.sent_wall.setdefault(stamp_ns, now)
         if self.first_publish_wall is None:
             self.first_publish_wall = now
         self.last_publish_wall = now
-        self.measure_pub.publish(msg)
+        self.measure_pub.publish(self.measure_cdr.fill(stamp_ns, y.tolist()))
         # The truth after the measurement: the chain waits for the measurement only.
-        truth = Odometry()
-        truth.header.stamp = stamp
-        truth.header.frame_id = common.VESSEL_FRAME
-        truth.child_frame_id = "microrobot"
-        truth.pose.pose.position.x, truth.pose.pose.position.y, truth.pose.pose.position.z = (
-            float(x) for x in p
-        )
-        truth.pose.pose.orientation.w = 1.0
-        truth.twist.twist.linear.x, truth.twist.twist.linear.y, truth.twist.twist.linear.z = (
-            float(x) for x in v
-        )
-        self.truth_pub.publish(truth)
+        self.truth_pub.publish(self.truth_cdr.fill(stamp_ns, [*p.tolist(), *v.tolist()]))
 
     def advance(self, u: np.ndarray) -> None:
         w, _ = self._signals()
@@ -307,7 +305,7 @@ class PlantSimulator(Node):
     def on_applied(self, msg: Vector3Stamped) -> None:
         stamp = common.stamp_to_ns(msg.header.stamp)
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             u = np.zeros(3)
         with self.sent_lock:
             sent = self.sent_wall.pop(stamp, None)
