@@ -17,6 +17,7 @@ NODE_SCRIPTS: list[str] = [
     "bag_recorder = microrobot_control.nodes.bag_recorder:main",
     "falcon_joystick = microrobot_control.nodes.falcon_joystick:main",
     "chain = microrobot_control.nodes.chain:main",
+    "sim_chain = microrobot_control.nodes.sim_chain:main",
 ]
 
 CONSOLE_SCRIPTS: list[str] = [

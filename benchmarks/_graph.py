@@ -58,23 +58,27 @@ def plant_timing(out: Path) -> dict[str, float]:
         "steps": int(record["steps"]),
         "measurements": measurements,
         "wall_s": wall,
-        "rate_hz": measurements / wall if wall > 0 else float("nan"),
+        # intervals between the first and the last measurement, over their span
+        "rate_hz": (measurements - 1) / wall if wall > 0 else float("nan"),
         "answered": int(lat.size),
         "latency_p50_s": float(np.percentile(lat, 50)) if lat.size else float("nan"),
         "latency_p99_s": float(np.percentile(lat, 99)) if lat.size else float("nan"),
         "latency_max_s": float(lat.max()) if lat.size else float("nan"),
     }
+    numbers["target_rate_hz"] = float(record.get("target_rate_hz", float("nan")))
     if "on_time" in record:
         ticks = record["on_time"] + record["late"]
         numbers["on_time_fraction"] = record["on_time"] / ticks if ticks else float("nan")
         numbers["missed_steps"] = int(record["late"])
+        numbers["skipped_measurements"] = int(record.get("skipped_measurements", 0))
+        numbers["answered_fraction"] = lat.size / measurements if measurements else float("nan")
     return numbers
 
 
 def cpu_per_node(out: Path) -> dict[str, float]:
-    """CPU share of each node over the session (one core = 1.0), from the ``cpu_s`` its
-    diagnostics report: the difference between its first and last report over the wall time
-    between them."""
+    """CPU share of each process over the session (one core = 1.0), from the ``cpu_s`` its
+    nodes' diagnostics report: the difference between the first and last report over the wall
+    time between them."""
     s = read_session(out / "bag")
     seen: dict[str, list[tuple[int, float]]] = {}
     for record in s.diagnostics:
@@ -83,11 +87,21 @@ def cpu_per_node(out: Path) -> dict[str, float]:
                 seen.setdefault(status.name.lstrip("/"), []).append(
                     (record.log_ns, float(status.values["cpu_s"]))
                 )
-    shares = {}
+    shares: dict[str, float] = {}
+    totals: dict[float, list[str]] = {}  # a process's CPU time, and the nodes reporting it
     for name, points in sorted(seen.items()):
         if len(points) >= 2:
             (t0, c0), (t1, c1) = points[0], points[-1]
             shares[name] = (c1 - c0) / max((t1 - t0) * 1e-9, 1e-9)
+            totals.setdefault(c1, []).append(name)
+    # ``cpu_s`` is the process's: nodes composed in one process report the same figure, which
+    # is keyed once, by their names joined with "+" (e.g. observer+controller+coil_driver).
+    for names in totals.values():
+        if len(names) > 1:
+            share = shares[names[0]]
+            for name in names:
+                del shares[name]
+            shares["+".join(names)] = share
     # The recorder's own figure, from the bag's metadata: over its whole life, start-up
     # (imports, about a CPU second) included, so a little high for a short run.
     meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())

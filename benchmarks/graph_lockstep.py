@@ -2,7 +2,7 @@
 """Lock-step steps per second through the whole graph (benchmark: prints numbers).
 
     .venv/bin/python benchmarks/graph_lockstep.py [--duration S] [--executor lean|single|events]
-                                                  [--compose] [--json FILE]
+                                                  [--compose | --compose-all] [--json FILE]
 
 Runs scripts/run_graph on a synthetic bag and reports how many plant steps per second the
 graph closed (start-up excluded) and the latency per step, both as the plant measured them
@@ -24,21 +24,26 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     parser.add_argument("--executor", default="lean", choices=("lean", "single", "events"))
     parser.add_argument("--json", default=None)
-    parser.add_argument(
+    composition = parser.add_mutually_exclusive_group()
+    composition.add_argument(
         "--compose",
         action="store_true",
         help="observer, controller and coil driver in one process (run_graph --compose)",
     )
-    args = parser.parse_args()
-    out, metrics = run_session(
-        args.duration, "--executor", args.executor, *(["--compose"] if args.compose else [])
+    composition.add_argument(
+        "--compose-all",
+        action="store_true",
+        help="the plant too (run_graph --compose-all): no process boundary in a step",
     )
+    args = parser.parse_args()
+    extra = ["--compose"] if args.compose else ["--compose-all"] if args.compose_all else []
+    out, metrics = run_session(args.duration, "--executor", args.executor, *extra)
     timing = plant_timing(out)
     emit(
         {
             "machine": machine(),
             "executor": args.executor,
-            "composed": args.compose,
+            "composed": "all" if args.compose_all else args.compose,
             "steps": timing["steps"],
             "wall_s": timing["wall_s"],
             "steps_per_second": timing["rate_hz"],

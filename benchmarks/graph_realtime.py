@@ -4,12 +4,13 @@
     .venv/bin/python benchmarks/graph_realtime.py [--duration S] [--executor lean|single|events]
                                                   [--compose] [--floor-json F] [--json FILE]
 
-Runs scripts/run_graph --realtime (the plant on a 1 kHz wall-clock timer) on a synthetic bag
+Runs scripts/run_graph --realtime (the plant on 1 kHz wall-clock deadlines) on a synthetic bag
 and reports what the plant measured itself (DIR/plant_latency.json): the achieved loop rate,
 the fraction of steps whose applied gradient arrived before the next step, the latency from
 publishing the measurement to receiving its applied gradient; its ratio to the DDS floor for
 the same number of middleware hops (four; two composed), from dds_floor.py (measured first
-unless --floor-json is given); and each node's CPU share (from its diagnostics).
+unless --floor-json is given; floor_ratio_p99 divides by hops times the p99 of one hop, an upper
+bound of the floor's p99); and each process's CPU share (from its nodes' diagnostics).
 """
 
 from __future__ import annotations
@@ -89,12 +90,14 @@ def main() -> int:
             "machine": machine(),
             "executor": args.executor,
             "composed": args.compose,
-            "target_rate_hz": 1000.0,
+            "target_rate_hz": timing["target_rate_hz"],
             "rate_hz": timing["rate_hz"],
             "steps": timing["steps"],
             "measurements": timing["measurements"],
             "on_time_fraction": timing["on_time_fraction"],
             "missed_steps": timing["missed_steps"],
+            "skipped_measurements": timing["skipped_measurements"],
+            "answered_fraction": timing["answered_fraction"],
             "latency_p50_s": timing["latency_p50_s"],
             "latency_p99_s": timing["latency_p99_s"],
             "latency_max_s": timing["latency_max_s"],

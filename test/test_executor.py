@@ -166,3 +166,52 @@ def test_make_executor_follows_the_environment_variable(context: Context, monkey
         assert type(executor) is LeanExecutor
     finally:
         executor.shutdown()
+
+
+def test_shutdown_from_another_thread_while_spinning(context: Context) -> None:
+    node = rclpy.create_node("lean_test", context=context)
+    node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
+    executor = LeanExecutor(context=context, housekeeping_period_s=10.0)
+    executor.add_node(node)
+    executor.spin_once(timeout_sec=0.0)
+    outcome: list[str] = []
+
+    def spin() -> None:
+        try:
+            for _ in range(50):
+                executor.spin_once(timeout_sec=0.5)
+            outcome.append("returned")
+        except Exception as exc:  # noqa: BLE001 - reported below
+            outcome.append(repr(exc))
+
+    thread = threading.Thread(target=spin)
+    thread.start()
+    time.sleep(0.2)
+    executor.shutdown()
+    thread.join(timeout=30.0)
+    assert outcome == ["returned"]
+    executor.spin_once(timeout_sec=0.0)  # after shutdown: a no-op, not an error
+    node.destroy_node()
+
+
+def test_entities_destroyed_in_callbacks_do_not_stop_the_spin(context: Context) -> None:
+    node = rclpy.create_node("lean_test", context=context)
+    sub = node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
+    fired: list[str] = []
+
+    def once() -> None:
+        fired.append("once")
+        node.destroy_timer(one_shot)  # a one-shot timer, the common idiom
+        node.destroy_subscription(sub)
+
+    one_shot = node.create_timer(0.01, once)
+    node.create_timer(0.005, lambda: fired.append("tick"))
+    executor = LeanExecutor(context=context, housekeeping_period_s=10.0)
+    executor.add_node(node)
+    try:
+        executor.spin_once(timeout_sec=0.0)
+        assert spin_until(executor, lambda: fired.count("tick") >= 20)
+        assert fired.count("once") == 1
+    finally:
+        executor.shutdown()
+        node.destroy_node()

@@ -61,7 +61,8 @@ def lockstep_runs(foreign_bag, tmp_path_factory):
     out = tmp_path_factory.mktemp("graph")
     runs = {}
     # run b composes the observer, controller and coil driver in one process (--compose: they
-    # hand over in the process) and run d spins rclpy's EventsExecutor: both must give run a's
+    # hand over in the process), run e the plant with them (--compose-all), and run d spins
+    # rclpy's EventsExecutor: all must give run a's
     # ground truth (the default LeanExecutor, separate processes) bit for bit; run c, another
     # seed, exercises rclpy's SingleThreadedExecutor
     for name, seed, executor, extra in (
@@ -69,6 +70,7 @@ def lockstep_runs(foreign_bag, tmp_path_factory):
         ("b", 7, "lean", ("--compose",)),
         ("c", 8, "single", ()),
         ("d", 7, "events", ()),
+        ("e", 7, "lean", ("--compose-all",)),
     ):
         proc = run_graph(
             "--bag",
@@ -128,7 +130,7 @@ def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
         # a step published again while discovery completes is recorded twice: keep one
         stamps, first = np.unique(truth.stamp_ns, return_index=True)
         truths[name] = (stamps, truth["position"][first])
-    for same in ("b", "d"):
+    for same in ("b", "d", "e"):
         n = min(len(truths["a"][0]), len(truths[same][0]))
         assert n >= 3000
         np.testing.assert_array_equal(truths["a"][0][:n], truths[same][0][:n])
@@ -195,6 +197,15 @@ def test_falcon_session_through_the_whole_graph(tmp_path):
     assert np.all(np.abs(session.applied_gradient["vector"]) <= U_MAX * (1 + 1e-9))
     metrics = json.loads((tmp_path / "falcon" / "metrics.json").read_text())
     assert metrics["wall"] is not None and metrics["wall"]["min_clearance_m"] >= -1e-9
+
+
+def test_compose_all_is_refused_in_real_time(foreign_bag, tmp_path):
+    proc = run_graph(
+        "--bag", foreign_bag, "--out", tmp_path / "out", "--compose-all", "--realtime", timeout=120
+    )
+    assert proc.returncode == 2
+    assert "--compose-all is for lock-step only" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
 
 
 def test_bad_bags_are_one_line_errors(tmp_path):

@@ -37,13 +37,17 @@ def spin_until(executor, predicate, timeout: float = 5.0) -> bool:
     return bool(predicate())
 
 
-def test_merged_qos_satisfies_every_profile() -> None:
+def test_merged_qos_accepts_every_publisher_any_profile_accepts() -> None:
     merged = merged_qos([common.INPUT_QOS, common.CHAIN_QOS, common.LATEST_QOS])
     assert merged.reliability == ReliabilityPolicy.RELIABLE
-    assert merged.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert merged.durability == DurabilityPolicy.VOLATILE  # a volatile publisher still matches
     assert merged.depth == 1000
-    volatile = merged_qos([common.LATEST_QOS, QoSProfile(depth=5)])
-    assert volatile.durability == DurabilityPolicy.VOLATILE and volatile.depth == 5
+    latched = merged_qos([common.CHAIN_QOS, common.MARKERS_QOS])
+    assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1000
+    lossy = merged_qos(
+        [common.LATEST_QOS, QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)]
+    )
+    assert lossy.reliability == ReliabilityPolicy.BEST_EFFORT and lossy.depth == 5
     with pytest.raises(ValueError):
         merged_qos([])
 

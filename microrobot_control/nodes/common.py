@@ -498,10 +498,13 @@ def run(
         print(f"{name}: error: {exc}", file=sys.stderr)
         status = EXIT_CONFIG
     finally:
+        # Every node's last words first (the coil driver's zero gradient reaches a composed
+        # observer that still exists), then the nodes go.
         for node in nodes:
             finisher = getattr(node, "on_shutdown", None)
             if finisher is not None and rclpy.ok():
                 finisher()
+        for node in nodes:
             status = status or int(getattr(node, "exit_status", 0))
             node.destroy_node()
         rclpy.try_shutdown()

@@ -25,6 +25,7 @@ from typing import Any
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 
 class IntraProcessError(RuntimeError):
@@ -43,18 +44,21 @@ class _Inbound:
 
 
 def merged_qos(profiles: Iterable[QoSProfile]) -> QoSProfile:
-    """One subscription profile that satisfies each of ``profiles``: reliable if any is,
-    transient local if any is, keep-last with the largest depth."""
+    """One subscription profile for several subscribers to an outside topic: it matches every
+    publisher that any of ``profiles`` would match (best effort if any is, volatile if any is:
+    a reliable or transient-local subscription refuses publishers that a best-effort or
+    volatile one accepts, such as a lab's own vision system), keep-last with the largest depth.
+    """
     profiles = list(profiles)
     if not profiles:
         raise ValueError("merged_qos needs at least one profile")
-    reliable = any(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
-    latched = any(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles)
+    best_effort = any(p.reliability == ReliabilityPolicy.BEST_EFFORT for p in profiles)
+    volatile = any(p.durability == DurabilityPolicy.VOLATILE for p in profiles)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=max(int(p.depth) for p in profiles),
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE if volatile else DurabilityPolicy.TRANSIENT_LOCAL,
     )
 
 
@@ -62,11 +66,18 @@ class LocalPublisher:
     """A middleware publisher that also hands each message to the bus's local subscribers."""
 
     def __init__(
-        self, bus: IntraProcessBus, topic: str, publisher: Any, *, deferred: bool = False
+        self,
+        bus: IntraProcessBus,
+        topic: str,
+        publisher: Any,
+        *,
+        deferred: bool = False,
+        next_turn: Any = None,
     ) -> None:
         self._bus = bus
         self._topic = topic
         self._deferred = deferred
+        self._next_turn = next_turn  # a guard condition of the publishing node, or None
         self.publisher = publisher
 
     @property
@@ -74,11 +85,18 @@ class LocalPublisher:
         return self._topic
 
     def publish(self, msg: Any) -> None:
+        """Publish ``msg`` (a message, or its serialised bytes: the local subscribers then get
+        it deserialised)."""
         if self._deferred:
             self._bus.defer(self.publisher.publish, msg)
         else:
             self.publisher.publish(msg)
-        self._bus.deliver(self._topic, msg)
+        if isinstance(msg, bytes) and self._bus.local_callbacks(self._topic):
+            msg = deserialize_message(msg, self.publisher.msg_type)
+        if self._next_turn is not None:
+            self._bus.post(self._topic, msg, self._next_turn)
+        else:
+            self._bus.deliver(self._topic, msg)
 
     def get_subscription_count(self) -> int:
         """Middleware subscribers plus the composed ones."""
@@ -96,17 +114,35 @@ class IntraProcessBus:
         an outside input and gets one shared middleware subscription (made by :meth:`open`).
     deferred_topics : iterable of str, keyword-only
         Local topics whose middleware publication waits until the hand-offs have run.
+    next_turn_topics : iterable of str, keyword-only
+        Local topics handed over on the executor's next turn (through a guard condition of
+        the publishing node) instead of at once: a loop closed inside the process (the plant's
+        measurement, through the chain, to the applied gradient and the plant's next
+        measurement) would otherwise never return to the executor, which then could take no
+        reference, run no timer and see no SIGINT.
 
     Use: build the nodes with the bus installed (:func:`microrobot_control.nodes.common.
     use_intra_process`), then call :meth:`open` before spinning.
     """
 
-    def __init__(self, local_topics: Iterable[str], *, deferred_topics: Iterable[str] = ()) -> None:
+    def __init__(
+        self,
+        local_topics: Iterable[str],
+        *,
+        deferred_topics: Iterable[str] = (),
+        next_turn_topics: Iterable[str] = (),
+    ) -> None:
         self._local_names = set(local_topics)
         self._deferred_names = set(deferred_topics)
-        if not self._deferred_names <= self._local_names:
-            extra = ", ".join(sorted(self._deferred_names - self._local_names))
-            raise ValueError(f"deferred topics {extra} are not local topics")
+        self._next_turn_names = set(next_turn_topics)
+        for kind, names in (
+            ("deferred", self._deferred_names),
+            ("next-turn", self._next_turn_names),
+        ):
+            if not names <= self._local_names:
+                extra = ", ".join(sorted(names - self._local_names))
+                raise ValueError(f"{kind} topics {extra} are not local topics")
+        self._posted: deque[tuple[str, Any]] = deque()
         self._after: deque[tuple[Callable[[Any], None], Any]] = deque()
         self._local: dict[str, list[Callable[[Any], None]]] = {}
         self._inbound: dict[str, _Inbound] = {}
@@ -122,7 +158,12 @@ class IntraProcessBus:
     def publisher(self, node: Node, topic: str, publisher: Any) -> LocalPublisher:
         resolved = node.resolve_topic_name(topic)
         self._local.setdefault(resolved, [])
-        return LocalPublisher(self, resolved, publisher, deferred=topic in self._deferred_names)
+        next_turn = None
+        if topic in self._next_turn_names:
+            next_turn = node.create_guard_condition(self._run_posted)
+        return LocalPublisher(
+            self, resolved, publisher, deferred=topic in self._deferred_names, next_turn=next_turn
+        )
 
     def subscribe(
         self,
@@ -180,6 +221,17 @@ class IntraProcessBus:
 
     def _enqueue(self, callback: Callable[[Any], None], msg: Any) -> None:
         self._queue.append((callback, msg))
+
+    def post(self, resolved: str, msg: Any, guard: Any) -> None:
+        """Hand ``msg`` over on the executor's next turn (``guard`` wakes it)."""
+        self._posted.append((resolved, msg))
+        guard.trigger()
+
+    def _run_posted(self) -> None:
+        # One turn takes what was posted before it; what its hand-offs post waits for the next.
+        for _ in range(len(self._posted)):
+            resolved, msg = self._posted.popleft()
+            self.deliver(resolved, msg)
 
     def defer(self, publish: Callable[[Any], None], msg: Any) -> None:
         """Run ``publish(msg)`` once the hand-offs queued now (and those they cause) have run."""

@@ -32,6 +32,7 @@ import sys
 import threading
 import time
 from array import array
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -217,7 +218,11 @@ class PlantSimulator(Node):
         self.first_publish_wall: float | None = None
         self.on_time = 0
         self.late = 0
-        self.latest_applied: tuple[int, np.ndarray] | None = None
+        # Real time: the applied gradients as they arrived (wall time, stamp, value), taken by
+        # the loop in order, and the one in force.
+        self.arrivals: deque[tuple[float, int, np.ndarray]] = deque(maxlen=4096)
+        self.in_force: tuple[int, np.ndarray] | None = None
+        self.t0_perf = 0.0
         self.last_stamp: int | None = None
         self.started = False
         self.matched_at: float | None = None
@@ -315,7 +320,8 @@ class PlantSimulator(Node):
             if self.latency_file:
                 self.all_latencies.append(latency)
         if self.mode == "realtime":
-            self.latest_applied = (stamp, u)
+            with self.sent_lock:
+                self.arrivals.append((time.perf_counter(), stamp, u))
             return
         if not self.started or stamp != self.k * self.dt_ns or self.done:
             return  # a duplicate answer, or one for a step already taken
@@ -352,7 +358,7 @@ class PlantSimulator(Node):
         gradient then in force, and publishes only the newest measurement: a camera that
         drops frames. The executor keeps the applied_gradient subscription."""
         dt_s = self.scenario.dt
-        t0 = time.perf_counter()
+        t0 = self.t0_perf = time.perf_counter()
         self.t0_ns = self.get_clock().now().nanoseconds
         while not self.stop_loop.is_set() and not self.done:
             try:
@@ -367,25 +373,39 @@ class PlantSimulator(Node):
                 time.sleep(wait)
 
     def realtime_step(self, due: int) -> None:
-        """Advance the plant to step ``due`` and publish its measurement."""
+        """Advance the plant to step ``due`` and publish its measurement.
+
+        Step j lasts from T_j = t0 + j dt to T_j+1 of wall time. The gradient acting over it
+        is the newest one that had arrived by T_j (zero once older than ``gradient_timeout``):
+        the coils are updated at the period's boundaries. Step j is on time when the answer to
+        its own measurement arrived before T_j+1."""
         if self.last_stamp is not None:  # every tick but the first advances the plant
+            dt_s = self.scenario.dt
             while self.k < due:
-                stamp = self.t0_ns + self.k * self.dt_ns
+                j = self.k
+                stamp = self.t0_ns + j * self.dt_ns
+                start, end = self.t0_perf + j * dt_s, self.t0_perf + (j + 1) * dt_s
+                answered = False
+                with self.sent_lock:
+                    while self.arrivals and self.arrivals[0][0] <= start:
+                        self.in_force = self.arrivals.popleft()[1:]
+                    if self.last_stamp == stamp:  # its measurement was published
+                        answered = any(
+                            a_stamp == stamp
+                            for arrival, a_stamp, _ in self.arrivals
+                            if arrival <= end
+                        )
                 u = np.zeros(3)
-                applied = self.latest_applied
-                if applied is not None:
-                    applied_stamp, value = applied
+                if self.in_force is not None:
+                    applied_stamp, value = self.in_force
                     if stamp + self.dt_ns - applied_stamp <= self.gradient_timeout * 1e9:
                         u = value
-                    # on time: this step's own measurement was answered before the next step
-                    if applied_stamp == stamp and self.last_stamp == stamp:
-                        self.on_time += 1
-                    else:
-                        self.late += 1
+                if answered:
+                    self.on_time += 1
                 else:
                     self.late += 1
                 self.advance(u)
-                if self.duration > 0.0 and self.k * self.scenario.dt >= self.duration:
+                if self.duration > 0.0 and self.k * dt_s >= self.duration:
                     self.done = True
                     return
             self.skipped = self.k - self.published
@@ -440,10 +460,17 @@ class PlantSimulator(Node):
         self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
 
     def on_shutdown(self) -> None:
+        self.stop_realtime_loop()
+        self.write_latency_file()
+
+    def stop_realtime_loop(self) -> None:
         self.stop_loop.set()
         if self.realtime_loop is not None and self.realtime_loop.is_alive():
-            self.realtime_loop.join(timeout=2.0)
-        self.write_latency_file()
+            self.realtime_loop.join(timeout=5.0)
+
+    def destroy_node(self) -> None:
+        self.stop_realtime_loop()  # also when on_shutdown was not called
+        super().destroy_node()
 
     def write_latency_file(self) -> None:
         """The latencies measured at the plant: from publishing measurement k to receiving the
@@ -464,7 +491,12 @@ class PlantSimulator(Node):
             "latencies_s": list(self.all_latencies),
         }
         if self.mode == "realtime":
-            record.update(on_time=self.on_time, late=self.late, measurements=self.published)
+            record.update(
+                on_time=self.on_time,
+                late=self.late,
+                measurements=self.published,
+                skipped_measurements=self.skipped,
+            )
         try:
             Path(self.latency_file).write_text(json.dumps(record), encoding="utf-8")
         except OSError as exc:
