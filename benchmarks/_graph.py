@@ -81,27 +81,24 @@ def cpu_per_node(out: Path) -> dict[str, float]:
     time between them."""
     s = read_session(out / "bag")
     seen: dict[str, list[tuple[int, float]]] = {}
+    process_of: dict[str, str] = {}
     for record in s.diagnostics:
         for status in record.status:
             if "cpu_s" in status.values:
-                seen.setdefault(status.name.lstrip("/"), []).append(
-                    (record.log_ns, float(status.values["cpu_s"]))
-                )
+                name = status.name.lstrip("/")
+                seen.setdefault(name, []).append((record.log_ns, float(status.values["cpu_s"])))
+                process_of[name] = status.values.get("pid", name)
+    # ``cpu_s`` is the process's: nodes composed in one process are keyed once, by their names
+    # joined with "+" (e.g. observer+controller+coil_driver).
+    members: dict[str, list[str]] = {}
+    for name in sorted(seen):
+        members.setdefault(process_of[name], []).append(name)
     shares: dict[str, float] = {}
-    totals: dict[float, list[str]] = {}  # a process's CPU time, and the nodes reporting it
-    for name, points in sorted(seen.items()):
+    for names in members.values():
+        points = sorted(p for name in names for p in seen[name])
         if len(points) >= 2:
             (t0, c0), (t1, c1) = points[0], points[-1]
-            shares[name] = (c1 - c0) / max((t1 - t0) * 1e-9, 1e-9)
-            totals.setdefault(c1, []).append(name)
-    # ``cpu_s`` is the process's: nodes composed in one process report the same figure, which
-    # is keyed once, by their names joined with "+" (e.g. observer+controller+coil_driver).
-    for names in totals.values():
-        if len(names) > 1:
-            share = shares[names[0]]
-            for name in names:
-                del shares[name]
-            shares["+".join(names)] = share
+            shares["+".join(names)] = (c1 - c0) / max((t1 - t0) * 1e-9, 1e-9)
     # The recorder's own figure, from the bag's metadata: over its whole life, start-up
     # (imports, about a CPU second) included, so a little high for a short run.
     meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())

@@ -414,8 +414,9 @@ def diagnostics_message(
     node: Node, level: int, message: str, values: dict[str, Any]
 ) -> DiagnosticArray:
     """One ``DiagnosticStatus`` named after the node, with ``values`` as key-value pairs, plus
-    ``cpu_s``: the process's CPU time so far (user + system) [s], for the benchmarks."""
-    values = {**values, "cpu_s": round(time.process_time(), 4)}
+    ``cpu_s``: the process's CPU time so far (user + system) [s], and ``pid``, for the
+    benchmarks (nodes composed in one process share both)."""
+    values = {**values, "cpu_s": round(time.process_time(), 4), "pid": os.getpid()}
     status = DiagnosticStatus(
         level=bytes([level]) if isinstance(level, int) else level,
         name=node.get_fully_qualified_name(),
