@@ -232,7 +232,7 @@ class PlantSimulator(Node):
         if self.mode == "lockstep":
             self.create_timer(0.01, self.lockstep_tick)
         else:
-            self.create_timer(0.01, self.realtime_start)
+            self.start_timer = self.create_timer(0.01, self.realtime_start)
         self.realtime_loop: threading.Thread | None = None
         self.stop_loop = threading.Event()
         self.t0_ns = 0
@@ -344,6 +344,7 @@ class PlantSimulator(Node):
         if not self.graph_ready(time.perf_counter()):
             return
         self.started = True
+        self.destroy_timer(self.start_timer)  # no 100 Hz wake-ups for the rest of the run
         self.get_logger().info(f"subscribers matched: stepping at {self.scenario.sample_rate:g} Hz")
         self.realtime_loop = threading.Thread(
             target=self.run_realtime, name="plant_realtime", daemon=True
