@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -108,3 +108,20 @@ def config_variant(tmp_path: Path) -> Callable[..., Path]:
         return out
 
     return make
+
+
+@pytest.fixture
+def ros_context() -> Iterator[Any]:
+    """An rclpy context of the test's own: localhost discovery, a random domain."""
+    import os
+    import random
+
+    import rclpy
+    from rclpy.context import Context
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=random.randint(20, 200))
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

@@ -1,15 +1,13 @@
 """LeanExecutor: the graph's default executor delivers what rclpy's would, services included.
 
-Each test has its own rclpy context, a fresh ROS_DOMAIN_ID and localhost-only discovery.
+Each test has its own rclpy ros_context, a fresh ROS_DOMAIN_ID and localhost-only discovery.
 """
 
 from __future__ import annotations
 
-import os
-import random
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import pytest
 import rclpy
@@ -20,16 +18,6 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 from microrobot_control.nodes import common
 from microrobot_control.nodes.executor import LeanExecutor
-
-
-@pytest.fixture
-def context() -> Iterator[Context]:
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=random.randint(20, 200))
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def spin_until(executor, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
@@ -46,14 +34,14 @@ def point(k: int) -> PointStamped:
     return msg
 
 
-def test_delivers_every_message_in_order_and_runs_timers(context: Context) -> None:
-    node = rclpy.create_node("lean_test", context=context)
+def test_delivers_every_message_in_order_and_runs_timers(ros_context: Context) -> None:
+    node = rclpy.create_node("lean_test", context=ros_context)
     got: list[float] = []
     ticks: list[float] = []
     node.create_subscription(PointStamped, "p", lambda m: got.append(m.point.x), common.CHAIN_QOS)
     pub = node.create_publisher(PointStamped, "p", common.CHAIN_QOS)
     node.create_timer(0.01, lambda: ticks.append(time.monotonic()))
-    executor = LeanExecutor(context=context)
+    executor = LeanExecutor(context=ros_context)
     executor.add_node(node)
     try:
         assert spin_until(executor, lambda: pub.get_subscription_count() == 1)
@@ -68,10 +56,10 @@ def test_delivers_every_message_in_order_and_runs_timers(context: Context) -> No
         node.destroy_node()
 
 
-def test_message_info_callbacks_and_entities_made_while_spinning(context: Context) -> None:
-    node = rclpy.create_node("lean_test", context=context)
+def test_message_info_callbacks_and_entities_made_while_spinning(ros_context: Context) -> None:
+    node = rclpy.create_node("lean_test", context=ros_context)
     pub = node.create_publisher(PointStamped, "p", common.CHAIN_QOS)
-    executor = LeanExecutor(context=context)
+    executor = LeanExecutor(context=ros_context)
     executor.add_node(node)
     first: list[float] = []
     sub = node.create_subscription(
@@ -97,11 +85,11 @@ def test_message_info_callbacks_and_entities_made_while_spinning(context: Contex
         node.destroy_node()
 
 
-def test_parameter_services_are_answered(context: Context) -> None:
+def test_parameter_services_are_answered(ros_context: Context) -> None:
     """Services go through the inherited spin_once every housekeeping period."""
-    served = rclpy.create_node("served", context=context)
+    served = rclpy.create_node("served", context=ros_context)
     served.declare_parameter("alpha", 80.0)
-    lean = LeanExecutor(context=context, housekeeping_period_s=0.02)
+    lean = LeanExecutor(context=ros_context, housekeeping_period_s=0.02)
     lean.add_node(served)
     stop = threading.Event()
 
@@ -111,8 +99,8 @@ def test_parameter_services_are_answered(context: Context) -> None:
 
     thread = threading.Thread(target=spin)
     thread.start()
-    asker = rclpy.create_node("asker", context=context)
-    other = SingleThreadedExecutor(context=context)
+    asker = rclpy.create_node("asker", context=ros_context)
+    other = SingleThreadedExecutor(context=ros_context)
     other.add_node(asker)
     try:
         client = asker.create_client(GetParameters, "/served/get_parameters")
@@ -130,13 +118,13 @@ def test_parameter_services_are_answered(context: Context) -> None:
         served.destroy_node()
 
 
-def test_shutdown_of_the_context_ends_the_spin(context: Context) -> None:
-    node = rclpy.create_node("lean_test", context=context)
+def test_shutdown_of_the_context_ends_the_spin(ros_context: Context) -> None:
+    node = rclpy.create_node("lean_test", context=ros_context)
     node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
-    executor = LeanExecutor(context=context, housekeeping_period_s=10.0)
+    executor = LeanExecutor(context=ros_context, housekeeping_period_s=10.0)
     executor.add_node(node)
     executor.spin_once(timeout_sec=0.0)  # the housekeeping turn; the next is on the hot path
-    threading.Timer(0.2, lambda: rclpy.try_shutdown(context=context)).start()
+    threading.Timer(0.2, lambda: rclpy.try_shutdown(context=ros_context)).start()
     with pytest.raises(ExternalShutdownException):
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
@@ -144,34 +132,34 @@ def test_shutdown_of_the_context_ends_the_spin(context: Context) -> None:
     node.destroy_node()
 
 
-def test_housekeeping_period_must_be_positive(context: Context) -> None:
+def test_housekeeping_period_must_be_positive(ros_context: Context) -> None:
     with pytest.raises(ValueError, match="housekeeping_period_s"):
-        LeanExecutor(context=context, housekeeping_period_s=0.0)
+        LeanExecutor(context=ros_context, housekeeping_period_s=0.0)
 
 
-def test_make_executor_follows_the_environment_variable(context: Context, monkeypatch) -> None:
+def test_make_executor_follows_the_environment_variable(ros_context: Context, monkeypatch) -> None:
     monkeypatch.setenv("MICROROBOT_EXECUTOR", "fast")
     with pytest.raises(common.NodeConfigError, match="MICROROBOT_EXECUTOR='fast'"):
-        common.make_executor(context=context)
+        common.make_executor(context=ros_context)
     for kind, expected in (("lean", LeanExecutor), ("single", SingleThreadedExecutor)):
         monkeypatch.setenv("MICROROBOT_EXECUTOR", kind)
-        executor = common.make_executor(context=context)
+        executor = common.make_executor(context=ros_context)
         try:
             assert type(executor) is expected
         finally:
             executor.shutdown()
     monkeypatch.delenv("MICROROBOT_EXECUTOR")
-    executor = common.make_executor(context=context)
+    executor = common.make_executor(context=ros_context)
     try:
         assert type(executor) is LeanExecutor
     finally:
         executor.shutdown()
 
 
-def test_shutdown_from_another_thread_while_spinning(context: Context) -> None:
-    node = rclpy.create_node("lean_test", context=context)
+def test_shutdown_from_another_thread_while_spinning(ros_context: Context) -> None:
+    node = rclpy.create_node("lean_test", context=ros_context)
     node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
-    executor = LeanExecutor(context=context, housekeeping_period_s=10.0)
+    executor = LeanExecutor(context=ros_context, housekeeping_period_s=10.0)
     executor.add_node(node)
     executor.spin_once(timeout_sec=0.0)
     outcome: list[str] = []
@@ -194,8 +182,8 @@ def test_shutdown_from_another_thread_while_spinning(context: Context) -> None:
     node.destroy_node()
 
 
-def test_entities_destroyed_in_callbacks_do_not_stop_the_spin(context: Context) -> None:
-    node = rclpy.create_node("lean_test", context=context)
+def test_entities_destroyed_in_callbacks_do_not_stop_the_spin(ros_context: Context) -> None:
+    node = rclpy.create_node("lean_test", context=ros_context)
     sub = node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
     fired: list[str] = []
 
@@ -206,7 +194,7 @@ def test_entities_destroyed_in_callbacks_do_not_stop_the_spin(context: Context) 
 
     one_shot = node.create_timer(0.01, once)
     node.create_timer(0.005, lambda: fired.append("tick"))
-    executor = LeanExecutor(context=context, housekeeping_period_s=10.0)
+    executor = LeanExecutor(context=ros_context, housekeeping_period_s=10.0)
     executor.add_node(node)
     try:
         executor.spin_once(timeout_sec=0.0)

@@ -3,8 +3,6 @@ completion, and everyone outside still gets them through the middleware."""
 
 from __future__ import annotations
 
-import os
-import random
 import time
 from collections.abc import Iterator
 
@@ -19,15 +17,10 @@ from microrobot_control.nodes.executor import LeanExecutor
 from microrobot_control.nodes.intra import IntraProcessBus, IntraProcessError, merged_qos
 
 
-@pytest.fixture
-def context() -> Iterator[Context]:
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=random.randint(20, 200))
-    yield ctx
+@pytest.fixture(autouse=True)
+def no_bus_left_installed() -> Iterator[None]:
+    yield
     common.use_intra_process(None)
-    rclpy.try_shutdown(context=ctx)
 
 
 def spin_until(executor, predicate, timeout: float = 5.0) -> bool:
@@ -52,7 +45,7 @@ def test_merged_qos_accepts_every_publisher_any_profile_accepts() -> None:
         merged_qos([])
 
 
-def test_hand_over_in_order_without_reentry_and_publish_outside(context: Context) -> None:
+def test_hand_over_in_order_without_reentry_and_publish_outside(ros_context: Context) -> None:
     """A -> 'command' -> B -> 'applied' -> A, fed by an outside 'measured' topic: each callback
     finishes before the next starts, and an outside node sees 'applied' too."""
     bus = IntraProcessBus(["command", "applied"])
@@ -60,8 +53,8 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(context: Context
     events: list[str] = []
     busy: list[str] = []
     try:
-        a = rclpy.create_node("a", context=context)
-        b = rclpy.create_node("b", context=context)
+        a = rclpy.create_node("a", context=ros_context)
+        b = rclpy.create_node("b", context=ros_context)
         command_pub = common.make_publisher(a, Vector3Stamped, "command", common.CHAIN_QOS)
         applied_pub = common.make_publisher(b, Vector3Stamped, "applied", common.CHAIN_QOS)
 
@@ -103,13 +96,13 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(context: Context
     assert [s.topic_name for s in a.subscriptions] == ["/measured"]
     assert list(b.subscriptions) == []
 
-    outside = rclpy.create_node("outside", context=context)
+    outside = rclpy.create_node("outside", context=ros_context)
     seen: list[int] = []
     outside.create_subscription(
         Vector3Stamped, "applied", lambda m: seen.append(m.header.stamp.nanosec), common.CHAIN_QOS
     )
     measured_pub = outside.create_publisher(PointStamped, "measured", common.CHAIN_QOS)
-    executor = LeanExecutor(context=context)
+    executor = LeanExecutor(context=ros_context)
     for node in (a, b, outside):
         executor.add_node(node)
     try:
@@ -137,9 +130,9 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(context: Context
             node.destroy_node()
 
 
-def test_one_topic_one_type(context: Context) -> None:
+def test_one_topic_one_type(ros_context: Context) -> None:
     bus = IntraProcessBus([])
-    node = rclpy.create_node("a", context=context)
+    node = rclpy.create_node("a", context=ros_context)
     bus.subscribe(node, PointStamped, "x", lambda m: None, common.INPUT_QOS, None)
     with pytest.raises(IntraProcessError, match="PointStamped and Vector3Stamped"):
         bus.subscribe(node, Vector3Stamped, "x", lambda m: None, common.INPUT_QOS, None)
