@@ -1,6 +1,6 @@
 """LeanExecutor: the graph's default executor delivers what rclpy's would, services included.
 
-Each test has its own rclpy ros_context, a fresh ROS_DOMAIN_ID and localhost-only discovery.
+Each test has its own rclpy context, a fresh ROS_DOMAIN_ID and localhost-only discovery.
 """
 
 from __future__ import annotations
