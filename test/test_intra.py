@@ -193,3 +193,29 @@ def test_a_failing_hand_off_leaves_nothing_queued() -> None:
     assert log == []
     bus.deliver("/other", 2)  # the bus still works, and the failed publication is gone
     assert log == []
+
+
+class _RemappingNode(_FakeNode):
+    def resolve_topic_name(self, topic: str) -> str:
+        return "/elsewhere" if topic == "estimate" else "/" + topic
+
+
+def test_a_remapped_subscription_gets_the_middleware_not_silence() -> None:
+    """A subscriber remapped away from every local publisher is subscribed through the
+    middleware; the one left on the local topic is handed over."""
+    log: list = []
+    made: list = []
+    bus = IntraProcessBus(["estimate"])
+    publisher = bus.publisher(_FakeNode(), "estimate", _FakePublisher("estimate", log))
+    bus.subscribe(
+        _FakeNode(), int, "estimate", lambda m: log.append(("local", m)), common.CHAIN_QOS, None
+    )
+
+    def make(node, msg_type, topic, callback, qos):
+        made.append(topic)
+
+    bus.subscribe(_RemappingNode(), int, "estimate", lambda m: None, common.CHAIN_QOS, make)
+    bus.open()
+    assert made == ["/elsewhere"]
+    publisher.publish(3)
+    assert log == [("middleware", "estimate", 3), ("local", 3)]

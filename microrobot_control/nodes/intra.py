@@ -174,15 +174,12 @@ class IntraProcessBus:
         qos: QoSProfile,
         make: Callable[..., Any],
     ) -> None:
-        """Register ``callback`` for ``topic``: directly if a composed node publishes it,
-        else through the process's one middleware subscription, made by ``make(node,
-        msg_type, topic, fan_out, qos)`` in :meth:`open`."""
+        """Register ``callback`` for ``topic``: at :meth:`open`, handed over directly if a
+        composed node publishes that (resolved) topic, else through the process's one
+        middleware subscription, made by ``make(node, msg_type, topic, fan_out, qos)``."""
         if self._opened:
             raise IntraProcessError(f"subscription to {topic!r} after the bus was opened")
         resolved = node.resolve_topic_name(topic)
-        if topic in self._local_names:
-            self._local.setdefault(resolved, []).append(callback)
-            return
         inbound = self._inbound.get(resolved)
         if inbound is None:
             inbound = self._inbound[resolved] = _Inbound(node, msg_type, make=make)
@@ -198,7 +195,13 @@ class IntraProcessBus:
         if self._opened:
             return
         self._opened = True
+        # Local or not is decided here, by resolved names: a subscription whose topic a
+        # composed node publishes (after remapping, if any) is handed over; any other gets
+        # the process's middleware subscription.
         for resolved, inbound in self._inbound.items():
+            if resolved in self._local:
+                self._local[resolved].extend(inbound.callbacks)
+                continue
             callbacks = tuple(inbound.callbacks)
 
             def fan_out(msg: Any, callbacks=callbacks) -> None:
