@@ -28,6 +28,7 @@ Every publisher and subscription logs an incompatible-QoS event as an error.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -484,6 +485,12 @@ def run(
     try:
         built = node_factory()
         nodes = list(built) if isinstance(built, list) else [built]
+        if os.environ.get("MICROROBOT_GC_FREEZE", "1") != "0":
+            # What start-up made (modules, numba, magpylib, the field cache) goes to the
+            # permanent generation, so the collector's full passes in the 1 kHz loop do not
+            # walk it: they stalled the loop for tens of milliseconds.
+            gc.collect()
+            gc.freeze()
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
