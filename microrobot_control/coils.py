@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import _Reader, load_yaml
+from .config import _Reader, load_yaml, number_list
 from .errors import ConfigError
 
 JACOBIAN_STEP = 1e-5  # [m] central-difference step of jacobian_per_ampere (see module doc)
@@ -586,28 +586,6 @@ class FieldCache:
 # -- loading -----------------------------------------------------------------------------------
 
 
-def _string(r: _Reader, key: str, default: Any = ...) -> str:
-    value = r.raw(key, default)
-    if not isinstance(value, str) or not value:
-        raise ConfigError(
-            f"expected a non-empty string, got {value!r}", path=r.path, key=r._key(key)
-        )
-    return value
-
-
-def _triple(value: Any, path: str, key: str) -> np.ndarray:
-    if (
-        not isinstance(value, (list, tuple))
-        or len(value) != 3
-        or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
-    ):
-        raise ConfigError(f"expected a list of 3 numbers, got {value!r}", path=path, key=key)
-    array = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise ConfigError("must be finite", path=path, key=key)
-    return array
-
-
 def _read_winding(r: _Reader) -> Winding:
     kind = r.raw("type")
     if kind not in WINDING_TYPES:
@@ -653,7 +631,7 @@ def _read_winding(r: _Reader) -> Winding:
             "expected a closed list of at least 4 vertices", path=r.path, key=r._key("vertices")
         )
     vertices = np.array(
-        [_triple(item, r.path, f"{r._key('vertices')}[{i}]") for i, item in enumerate(raw)]
+        [number_list(item, r.path, f"{r._key('vertices')}[{i}]", 3) for i, item in enumerate(raw)]
     )
     if np.linalg.norm(vertices[-1] - vertices[0]) > CLOSED_TOLERANCE:
         raise ConfigError(
@@ -663,7 +641,7 @@ def _read_winding(r: _Reader) -> Winding:
 
 
 def _read_coil(r: _Reader) -> Coil:
-    name = _string(r, "name")
+    name = r.string("name")
     role = r.raw("role", "")
     if not isinstance(role, str):
         raise ConfigError(f"expected a string, got {role!r}", path=r.path, key=r._key("role"))
@@ -690,17 +668,7 @@ def _read_coil(r: _Reader) -> Coil:
             path=r.path,
             key=r._key("derate_start"),
         )
-    raw = r.raw("windings")
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError(
-            "expected a non-empty list of windings", path=r.path, key=r._key("windings")
-        )
-    windings = []
-    for i, item in enumerate(raw):
-        key = f"{r._key('windings')}[{i}]"
-        if not isinstance(item, dict):
-            raise ConfigError("expected a mapping", path=r.path, key=key)
-        windings.append(_read_winding(_Reader(item, r.path, key + ".")))
+    windings = [_read_winding(w) for w in r.mappings("windings", "windings")]
     return Coil(
         name=name,
         role=role,
@@ -719,26 +687,9 @@ def _read_coil(r: _Reader) -> Coil:
 def parse_coils(data: dict[str, Any], path: str = "<memory>") -> CoilSystem:
     """Build a coil system from an already parsed YAML mapping (see `load_coils`)."""
     r = _Reader(data, path)
-    frame = _string(r, "frame")
+    frame = r.string("frame")
     center = r.vector("center")
-    raw = r.raw("coils")
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError("expected a non-empty list of coils", path=path, key="coils")
-    coils: list[Coil] = []
-    keys: dict[str, str] = {}
-    for i, item in enumerate(raw):
-        key = f"coils[{i}]"
-        if not isinstance(item, dict):
-            raise ConfigError("expected a mapping", path=path, key=key)
-        coil = _read_coil(_Reader(item, path, key + "."))
-        if coil.name in keys:
-            raise ConfigError(
-                f"duplicate name {coil.name!r} (also {keys[coil.name]})",
-                path=path,
-                key=key + ".name",
-            )
-        keys[coil.name] = key
-        coils.append(coil)
+    coils, _ = r.named("coils", "coils", _read_coil)
     return CoilSystem(coils, center=center, frame=frame, source=path)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -85,6 +85,22 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def number_list(value: Any, path: str, key: str, length: int | None = None) -> np.ndarray:
+    """``value`` as a finite float array: a list of numbers (of ``length`` if given); else a
+    ConfigError naming ``path`` and ``key``."""
+    if (
+        not isinstance(value, (list, tuple))
+        or (length is not None and len(value) != length)
+        or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
+    ):
+        what = f"a list of {length} numbers" if length is not None else "a list of numbers"
+        raise ConfigError(f"expected {what}, got {value!r}", path=path, key=key)
+    array = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise ConfigError("must be finite", path=path, key=key)
+    return array
+
+
 class _Reader:
     """Typed access to a nested mapping that reports the file and the dotted key on error."""
 
@@ -140,6 +156,51 @@ class _Reader:
             )
         return value
 
+    def string(self, key: str, default: Any = ...) -> str:
+        """A non-empty string."""
+        value = self.raw(key, default)
+        if not isinstance(value, str) or not value:
+            raise ConfigError(
+                f"expected a non-empty string, got {value!r}", path=self.path, key=self._key(key)
+            )
+        return value
+
+    def mappings(self, key: str, what: str, *, at_least: int = 1) -> list[_Reader]:
+        """A list of at least ``at_least`` mappings (``what``: its items, for the message),
+        one reader each, keyed ``key[i].``."""
+        raw = self.raw(key)
+        if not isinstance(raw, list) or len(raw) < at_least:
+            raise ConfigError(
+                f"expected a non-empty list of {what}", path=self.path, key=self._key(key)
+            )
+        readers = []
+        for i, item in enumerate(raw):
+            item_key = f"{self._key(key)}[{i}]"
+            if not isinstance(item, dict):
+                raise ConfigError("expected a mapping", path=self.path, key=item_key)
+            readers.append(_Reader(item, self.path, item_key + "."))
+        return readers
+
+    def named(
+        self, key: str, what: str, read: Callable[[_Reader], Any]
+    ) -> tuple[list[Any], dict[str, str]]:
+        """``read`` applied to each mapping of the list at ``key``, whose results have unique
+        ``name``s; also each name's key (``segments[2]``), for later messages."""
+        items: list[Any] = []
+        keys: dict[str, str] = {}
+        for reader in self.mappings(key, what):
+            item = read(reader)
+            item_key = reader.prefix[:-1]
+            if item.name in keys:
+                raise ConfigError(
+                    f"duplicate name {item.name!r} (also {keys[item.name]})",
+                    path=self.path,
+                    key=item_key + ".name",
+                )
+            keys[item.name] = item_key
+            items.append(item)
+        return items, keys
+
     def integer(self, key: str, default: Any = ..., *, nonnegative: bool = True) -> int:
         value = self.raw(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
@@ -159,20 +220,7 @@ class _Reader:
         positive: bool = False,
         nonnegative: bool = False,
     ) -> np.ndarray:
-        value = self.raw(key, default)
-        if (
-            not isinstance(value, (list, tuple))
-            or len(value) != length
-            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
-        ):
-            raise ConfigError(
-                f"expected a list of {length} numbers, got {value!r}",
-                path=self.path,
-                key=self._key(key),
-            )
-        array = np.asarray(value, dtype=float)
-        if not np.all(np.isfinite(array)):
-            raise ConfigError("must be finite", path=self.path, key=self._key(key))
+        array = number_list(self.raw(key, default), self.path, self._key(key), length)
         if positive and np.any(array <= 0.0):
             raise ConfigError("every entry must be positive", path=self.path, key=self._key(key))
         if nonnegative and np.any(array < 0.0):

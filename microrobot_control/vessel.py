@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .config import _Reader, load_yaml
+from .config import _Reader, load_yaml, number_list
 from .errors import ConfigError, MicrorobotError
 
 DEFAULT_JUNCTION_TOLERANCE = 1e-6  # [m]
@@ -319,25 +319,9 @@ class Phantom:
 # -- loading -----------------------------------------------------------------------------------
 
 
-def _number_list(value: Any, path: str, key: str, length: int | None = None) -> np.ndarray:
-    if (
-        not isinstance(value, (list, tuple))
-        or (length is not None and len(value) != length)
-        or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
-    ):
-        what = f"a list of {length} numbers" if length is not None else "a list of numbers"
-        raise ConfigError(f"expected {what}, got {value!r}", path=path, key=key)
-    array = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise ConfigError("must be finite", path=path, key=key)
-    return array
-
-
 def _read_branch(r: _Reader, key: str) -> Branch:
     path = r.path
-    name = r.raw("name")
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"expected a non-empty string, got {name!r}", path=path, key=key + "name")
+    name = r.string("name")
     parent = r.raw("parent")
     if parent is not None and (not isinstance(parent, str) or not parent):
         raise ConfigError(
@@ -347,9 +331,9 @@ def _read_branch(r: _Reader, key: str) -> Branch:
     if not isinstance(raw_points, list) or len(raw_points) < 2:
         raise ConfigError("expected a list of at least 2 points", path=path, key=key + "points")
     points = np.array(
-        [_number_list(p, path, f"{key}points[{i}]", 3) for i, p in enumerate(raw_points)]
+        [number_list(p, path, f"{key}points[{i}]", 3) for i, p in enumerate(raw_points)]
     )
-    radii = _number_list(r.raw("radii"), path, key + "radii")
+    radii = number_list(r.raw("radii"), path, key + "radii")
     if len(radii) != len(points):
         raise ConfigError(
             f"expected {len(points)} radii (one per point), got {len(radii)}",
@@ -375,28 +359,9 @@ def _read_branch(r: _Reader, key: str) -> Branch:
 def parse_phantom(data: dict[str, Any], path: str = "<memory>") -> Phantom:
     """Build a phantom from an already parsed YAML mapping, validating it (see `load_phantom`)."""
     r = _Reader(data, path)
-    frame = r.raw("frame")
-    if not isinstance(frame, str) or not frame:
-        raise ConfigError(f"expected a non-empty string, got {frame!r}", path=path, key="frame")
+    frame = r.string("frame")
     tolerance = r.number("junction_tolerance", DEFAULT_JUNCTION_TOLERANCE, positive=True)
-    raw = r.raw("segments")
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError("expected a non-empty list of segments", path=path, key="segments")
-    branches: list[Branch] = []
-    keys: dict[str, str] = {}
-    for i, item in enumerate(raw):
-        key = f"segments[{i}]"
-        if not isinstance(item, dict):
-            raise ConfigError("expected a mapping", path=path, key=key)
-        branch = _read_branch(_Reader(item, path, key + "."), key + ".")
-        if branch.name in keys:
-            raise ConfigError(
-                f"duplicate name {branch.name!r} (also {keys[branch.name]})",
-                path=path,
-                key=key + ".name",
-            )
-        keys[branch.name] = key
-        branches.append(branch)
+    branches, keys = r.named("segments", "segments", lambda b: _read_branch(b, b.prefix))
     by_name = {b.name: b for b in branches}
     roots = [b.name for b in branches if b.parent is None]
     if not roots:
