@@ -22,12 +22,11 @@ from __future__ import annotations
 import argparse
 import gc
 import os
-import statistics
 import time
 from typing import Any
 
 import numpy as np
-from _common import machine, write_json
+from _common import latency_stats, machine, write_json
 
 from microrobot_control.allocation import Allocator
 from microrobot_control.coils import DEFAULT_SPACING, FieldCache, load_coils
@@ -36,16 +35,6 @@ from microrobot_control.thermal import ThermalModel
 from microrobot_control.vessel import load_phantom
 
 DT = 1e-3  # [s] the control period
-
-
-def _stats(samples_s: list[float]) -> dict[str, float]:
-    us = sorted(s * 1e6 for s in samples_s)
-    return {
-        "mean_us": statistics.fmean(us),
-        "p50_us": us[len(us) // 2],
-        "p99_us": us[min(len(us) - 1, int(0.99 * len(us)))],
-        "max_us": us[-1],  # preemption by the OS shows here, not in p99
-    }
 
 
 def _requests(kind: str, rng: np.random.Generator, n: int, u_max: float) -> np.ndarray:
@@ -90,9 +79,9 @@ def _run(
         gc.enable()
     n = len(requests)
     return {
-        "step": _stats(total),
-        "allocate": _stats(alloc),
-        "thermal": _stats(heat),
+        "step": latency_stats(total),
+        "allocate": latency_stats(alloc),
+        "thermal": latency_stats(heat),
         "feasible_fraction": 1.0 - saturated / n,
         "fallback_fraction": fallback / n,
     }

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from _common import machine, write_json
+from _common import latency_stats, machine, write_json
 
 from microrobot_control.falcon import kinematics as kin
 from microrobot_control.falcon.device import FalconDevice
@@ -74,16 +74,6 @@ def _hand(t: float) -> tuple[float, float, float]:
     return tuple(  # type: ignore[return-value]
         (lo[k] + hi[k]) / 2 + 0.95 * (hi[k] - lo[k]) / 2 * phase[k] for k in range(3)
     )
-
-
-def _stats(samples_s: list[float]) -> dict[str, float]:
-    us = sorted(s * 1e6 for s in samples_s)
-    return {
-        "mean_us": statistics.fmean(us),
-        "p50_us": us[len(us) // 2],
-        "p99_us": us[min(len(us) - 1, int(0.99 * len(us)))],
-        "max_us": us[-1],  # preemption by the OS shows here (and in the mean), not in p99
-    }
 
 
 def _time_each(fn: Callable[[int], object], n: int) -> list[float]:
@@ -156,13 +146,13 @@ def main() -> int:
         "machine": machine(),
         "cycles": n,
         "target_driver_us": TARGET_US,
-        "encode": _stats(encode_s),
-        "resync": _stats(resync_s),
-        "decode": _stats(decode_s),
-        "forward_kinematics": _stats(fk_s),
-        "force_conversion": _stats(force_s),
-        "driver": _stats(driver_s),
-        "cycle_with_emulator": _stats(cycle_s),
+        "encode": latency_stats(encode_s),
+        "resync": latency_stats(resync_s),
+        "decode": latency_stats(decode_s),
+        "forward_kinematics": latency_stats(fk_s),
+        "force_conversion": latency_stats(force_s),
+        "driver": latency_stats(driver_s),
+        "cycle_with_emulator": latency_stats(cycle_s),
         "fk_iterations_mean": statistics.fmean(iterations),
         "fk_iterations_max": max(iterations),
     }
