@@ -125,3 +125,19 @@ def ros_context() -> Iterator[Any]:
     rclpy.init(context=ctx, domain_id=random.randint(20, 200))
     yield ctx
     rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture(scope="session")
+def phantom() -> Any:
+    """The bundled vessel phantom (config/vessel_phantom.yaml)."""
+    from microrobot_control.vessel import load_phantom
+
+    return load_phantom(CONFIG / "vessel_phantom.yaml")
+
+
+@pytest.fixture(scope="session")
+def mapping(phantom: Any) -> Any:
+    """The Falcon-to-vessel mapping fitted to the bundled phantom."""
+    from microrobot_control.joystick import WorkspaceMapping
+
+    return WorkspaceMapping.fit_to_phantom(phantom)

@@ -7,23 +7,10 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from microrobot_control.config import CONFIG_DIR
 from microrobot_control.haptics import HapticGuidance, HapticSettings
-from microrobot_control.joystick import WorkspaceMapping
-from microrobot_control.vessel import load_phantom
 
 ROBOT_RADIUS = 0.25e-3
 FAST = HapticSettings(rate_limit=1e9)  # static checks: no rate limit in the way
-
-
-@pytest.fixture(scope="module")
-def phantom():
-    return load_phantom(CONFIG_DIR / "vessel_phantom.yaml")
-
-
-@pytest.fixture(scope="module")
-def mapping(phantom):
-    return WorkspaceMapping.fit_to_phantom(phantom)
 
 
 @pytest.fixture

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.config import CONFIG_DIR
 from microrobot_control.falcon.kinematics import WORKSPACE
 from microrobot_control.joystick import (
     CENTER_BUTTON,
@@ -14,12 +13,6 @@ from microrobot_control.joystick import (
     WorkspaceMapping,
     check_rotation,
 )
-from microrobot_control.vessel import load_phantom
-
-
-@pytest.fixture(scope="module")
-def phantom():
-    return load_phantom(CONFIG_DIR / "vessel_phantom.yaml")
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:

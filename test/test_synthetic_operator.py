@@ -5,26 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.config import CONFIG_DIR
 from microrobot_control.falcon import EmulatedFalcon
 from microrobot_control.falcon.kinematics import WORKSPACE
 from microrobot_control.joystick import WorkspaceMapping
 from microrobot_control.reference import fitting_path
 from microrobot_control.synthetic_operator import SyntheticOperator
-from microrobot_control.vessel import VesselError, load_phantom
+from microrobot_control.vessel import VesselError
 
 ROBOT_RADIUS = 0.25e-3
 RATE = 1000.0
-
-
-@pytest.fixture(scope="module")
-def phantom():
-    return load_phantom(CONFIG_DIR / "vessel_phantom.yaml")
-
-
-@pytest.fixture(scope="module")
-def mapping(phantom):
-    return WorkspaceMapping.fit_to_phantom(phantom)
 
 
 @pytest.fixture(scope="module")

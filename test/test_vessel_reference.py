@@ -9,14 +9,8 @@ from microrobot_control.bags import read_reference
 from microrobot_control.cli import main
 from microrobot_control.config import CONFIG_DIR, load_robot
 from microrobot_control.reference import centerline_reference
-from microrobot_control.vessel import load_phantom
 
 REPO = CONFIG_DIR.parent
-
-
-@pytest.fixture(scope="module")
-def phantom():
-    return load_phantom(CONFIG_DIR / "vessel_phantom.yaml")
 
 
 def test_out_and_back_inside_the_lumen_smooth_and_at_rest(phantom):

@@ -14,7 +14,7 @@ from microrobot_control.metrics import wall_metrics
 from microrobot_control.plant import MicrorobotPlant
 from microrobot_control.reference import fitting_path, vessel_reference
 from microrobot_control.simulation import simulate
-from microrobot_control.vessel import load_phantom, parse_phantom
+from microrobot_control.vessel import parse_phantom
 from microrobot_control.wall import EPSILON_0, WallModel, surface_forces
 
 MM = 1e-3
@@ -34,11 +34,6 @@ def _tube(radius: float = 0.5 * MM):
         ],
     }
     return parse_phantom(data)
-
-
-@pytest.fixture(scope="module")
-def phantom():
-    return load_phantom(PHANTOM)
 
 
 def test_kernel_distance_and_normal_match_the_phantom(phantom, robot, scenario) -> None:
