@@ -32,13 +32,7 @@ def _build() -> list:
     if os.environ.get("MICROROBOT_INTRA_PROCESS", "1") == "0":
         return [ObserverNode(), ControllerNode(), CoilDriver()]
     bus = IntraProcessBus(LOCAL_TOPICS, deferred_topics=DEFERRED_TOPICS)
-    common.use_intra_process(bus)
-    try:
-        nodes = [ObserverNode(), ControllerNode(), CoilDriver()]
-    finally:
-        common.use_intra_process(None)
-    bus.open()
-    return nodes
+    return common.compose(bus, ObserverNode, ControllerNode, CoilDriver)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -231,6 +231,18 @@ def use_intra_process(bus: IntraProcessBus | None) -> None:
     _INTRA_PROCESS = bus
 
 
+def compose(bus: IntraProcessBus, *factories: Callable[[], Node]) -> list[Node]:
+    """The nodes ``factories`` make, built with ``bus`` installed, then the bus opened: the
+    nodes of one process that hand over to each other (``chain``, ``sim_chain``)."""
+    use_intra_process(bus)
+    try:
+        nodes = [factory() for factory in factories]
+    finally:
+        use_intra_process(None)
+    bus.open()
+    return nodes
+
+
 def make_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile):
     publisher = node.create_publisher(
         msg_type, topic, qos, event_callbacks=publisher_events(node, topic)

@@ -37,19 +37,18 @@ def _build() -> list:
         deferred_topics=DEFERRED_TOPICS,
         next_turn_topics=(common.MEASURED_POSITION,),
     )
-    common.use_intra_process(bus)
-    try:
-        # The plant is the clock: whatever use_sim_time the process is given is for the others.
-        plant = PlantSimulator(
-            parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, False)]
-        )
-        if plant.mode != "lockstep":
-            raise common.NodeConfigError("sim_chain runs in lock-step only (mode: lockstep)")
-        nodes = [plant, ObserverNode(), ControllerNode(), CoilDriver()]
-    finally:
-        common.use_intra_process(None)
-    bus.open()
-    return nodes
+    return common.compose(bus, _plant, ObserverNode, ControllerNode, CoilDriver)
+
+
+def _plant() -> PlantSimulator:
+    # The plant is the clock: whatever use_sim_time the process is given is for the others.
+    plant = PlantSimulator(
+        parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, False)]
+    )
+    if plant.mode != "lockstep":
+        plant.destroy_node()
+        raise common.NodeConfigError("sim_chain runs in lock-step only (mode: lockstep)")
+    return plant
 
 
 def main(args: list[str] | None = None) -> int:
