@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rclpy.exceptions import InvalidHandle, ParameterException
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosbags.interfaces import (
@@ -72,10 +72,6 @@ GRAPH_ONLY_TOPICS = (
 #: so a lock-step run can outpace it for a while; DDS keeps (and acknowledges) what arrives
 #: in this history until the callback takes it. Depth does not enter QoS compatibility.
 RECORD_DEPTH = 10_000
-
-
-#: Most rounds over the subscriptions one callback drains (see :meth:`BagRecorder._drain`).
-DRAIN_LIMIT = 200
 
 
 def recording_qos(name: str) -> QoSProfile:
@@ -170,7 +166,7 @@ class BagRecorder(Node):
             if name not in names:
                 names.append(name)
         classes = {name: message_class(common.TOPIC_TYPES[name]) for name in names}
-        self.with_info = os.environ.get("MICROROBOT_EXECUTOR", "single") != "events"
+        self.with_info = os.environ.get("MICROROBOT_EXECUTOR", "lean") != "events"
         try:
             self.writer = bags.RawBagWriter(
                 out,
@@ -201,33 +197,8 @@ class BagRecorder(Node):
 
     # -- recording ---------------------------------------------------------------------------
     def on_message(self, name: str, data: bytes, info: dict[str, Any] | None) -> None:
-        self._record(name, data, info)
-        self._drain()
-
-    def _record(self, name: str, data: bytes, info: dict[str, Any] | None) -> None:
         received = info.get("received_timestamp") if info else None
         self._write(name, data, int(received) if received else time.time_ns())
-
-    def _drain(self) -> None:
-        """Take whatever else waits on any subscription, up to :data:`DRAIN_LIMIT` rounds.
-
-        A trip through rclpy's executor per message is most of a recorder's cost (about half
-        its CPU time on this project's machine); taking the queued messages here, as the
-        executor itself does, halves it. The executor then finds those gone and skips them.
-        """
-        for _ in range(DRAIN_LIMIT):
-            took = False
-            for name, sub in self.subs.items():
-                try:
-                    with sub.handle:
-                        got = sub.handle.take_message(sub.msg_type, True)
-                except InvalidHandle:
-                    return
-                if got is not None:
-                    self._record(name, got[0], got[1])
-                    took = True
-            if not took:
-                return
 
     def on_message_no_info(self, name: str, data: bytes) -> None:
         self._write(name, data, time.time_ns())
