@@ -26,8 +26,10 @@ def run_session(duration: float, *extra: str, rate_hz: float = 1000.0) -> tuple[
     write_reference_bag(work / "ref", t_ns, p, v, a)
     env = dict(os.environ)
     env.pop("ROS_LOCALHOST_ONLY", None)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(20, 200)))
+    # Always on this host and in a domain of its own: a graph the user has running in their
+    # domain would otherwise cross-talk with the measured one.
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(random.randint(20, 200))
     cmd = [
         str(REPO / "scripts" / "run_graph"),
         "--bag",

@@ -31,7 +31,7 @@ def _env() -> dict[str, str]:
     env = dict(os.environ)
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
+    env["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 80)  # its own, whatever the shell's
     return env
 
 

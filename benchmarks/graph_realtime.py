@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import argparse
 
-# run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its
-# own (the user's ROS_DOMAIN_ID wins).
+# run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random domain
+# of its own.
 from _common import machine
 from _graph import cpu_per_node, emit, plant_timing, run_session
 
