@@ -141,3 +141,32 @@ def mapping(phantom: Any) -> Any:
     from microrobot_control.joystick import WorkspaceMapping
 
     return WorkspaceMapping.fit_to_phantom(phantom)
+
+
+def _decode_every_message(bag: Path) -> dict[str, int]:
+    """Decode every message of a rosbag2 MCAP bag with rosbags (AnyReader.deserialize) and
+    with the mcap ROS 2 decoder (mcap-ros2-support); return the count per topic, which both
+    must agree on. Either decoder raising fails the caller's test."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    by_rosbags: dict[str, int] = {}
+    with AnyReader([bag]) as reader:
+        for connection, _, raw in reader.messages():
+            reader.deserialize(raw, connection.msgtype)
+            by_rosbags[connection.topic] = by_rosbags.get(connection.topic, 0) + 1
+    by_mcap: dict[str, int] = {}
+    for path in sorted(bag.glob("*.mcap")):
+        with path.open("rb") as stream:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+            for _, channel, _, _ in reader.iter_decoded_messages():
+                by_mcap[channel.topic] = by_mcap.get(channel.topic, 0) + 1
+    assert by_rosbags == by_mcap, (by_rosbags, by_mcap)
+    return by_rosbags
+
+
+@pytest.fixture(scope="session")
+def decode_every_message() -> Callable[[Path], dict[str, int]]:
+    """:func:`_decode_every_message`: a recorded bag, read by the ecosystem's own tools."""
+    return _decode_every_message

@@ -1,18 +1,23 @@
-"""CdrTemplate: the bytes it fills are the bytes rclpy serialises for the same message."""
+"""CdrTemplate: the bytes it fills are exact CDR: what rclpy puts on the wire for the same
+message (its true length), readable by rclpy and by rosbags, and the same every run."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pytest
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
 from microrobot_control.nodes import common
-from microrobot_control.nodes.raw_messages import CdrTemplate
+from microrobot_control.nodes.raw_messages import CdrTemplate, serialize_exact
 
 POSE = [f"pose.pose.position.{a}" for a in "xyz"] + [f"twist.twist.linear.{a}" for a in "xyz"]
+STORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 def odometry(stamp_ns: int, values) -> Odometry:
@@ -26,29 +31,104 @@ def odometry(stamp_ns: int, values) -> Odometry:
     return msg
 
 
-def test_odometry_bytes_match_rclpy() -> None:
+def coil_state(stamp_ns: int, currents, names) -> JointState:
+    state = JointState(name=list(names), effort=[float(c) for c in currents])
+    state.header.stamp = common.ns_to_stamp(stamp_ns)
+    return state
+
+
+def wire_bytes(ros_context, msg) -> bytes:
+    """What a subscriber receives when rclpy publishes ``msg`` the normal way."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node("wire", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    got: list[bytes] = []
+    try:
+        node.create_subscription(type(msg), "wire", got.append, 10, raw=True)
+        pub = node.create_publisher(type(msg), "wire", 10)
+        deadline = time.monotonic() + 10.0
+        while not got and time.monotonic() < deadline:
+            pub.publish(msg)
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    assert got, "no sample came back within 10 s"
+    return bytes(got[0])
+
+
+def readable_everywhere(data: bytes, msg) -> None:
+    assert deserialize_message(data, type(msg)) == msg
+    typename = f"{type(msg).__module__.split('.')[0]}/msg/{type(msg).__name__}"
+    STORE.deserialize_cdr(data, typename)  # rosbags' strict size check
+
+
+def test_odometry_bytes_are_exact_cdr() -> None:
     template = CdrTemplate(odometry(0, np.zeros(6)), POSE)
     rng = np.random.default_rng(0)
     for stamp in (0, 1_000_000, 1_797_202_643_793_242_586):
         values = rng.normal(size=6) * 1e-3
-        assert template.fill(stamp, values) == bytes(serialize_message(odometry(stamp, values)))
+        msg = odometry(stamp, values)
+        data = template.fill(stamp, values)
+        assert data == serialize_exact(msg)
+        readable_everywhere(data, msg)
 
 
-def test_point_and_joint_state_bytes_match_rclpy() -> None:
+def test_point_and_joint_state_bytes_are_exact_cdr() -> None:
     point = PointStamped()
     point.header.frame_id = common.VESSEL_FRAME
     template = CdrTemplate(point, ["point.x", "point.y", "point.z"])
     point.header.stamp = common.ns_to_stamp(12_345)
     point.point.x, point.point.y, point.point.z = 1e-3, -2e-3, 3.5e-3
-    assert template.fill(12_345, (1e-3, -2e-3, 3.5e-3)) == bytes(serialize_message(point))
+    data = template.fill(12_345, (1e-3, -2e-3, 3.5e-3))
+    readable_everywhere(data, point)
 
-    names = [f"coil_{i}" for i in range(8)]
-    state = JointState(name=names, effort=[0.0] * 8)
-    template = CdrTemplate(state, [f"effort[{i}]" for i in range(8)])
-    currents = np.linspace(-5.0, 5.0, 8)
-    state.header.stamp = common.ns_to_stamp(7_000_000)
-    state.effort = [float(c) for c in currents]
-    assert template.fill(7_000_000, currents) == bytes(serialize_message(state))
+    # coil names of every length mod 4: the padding after them is what went wrong before
+    for names in ([f"coil_{i}" for i in range(8)], ["x", "yy", "zzz", "wwww"], ["a"]):
+        k = len(names)
+        template = CdrTemplate(
+            coil_state(0, np.zeros(k), names), [f"effort[{i}]" for i in range(k)]
+        )
+        currents = np.linspace(-5.0, 5.0, k)
+        state = coil_state(7_000_000, currents, names)
+        data = template.fill(7_000_000, currents)
+        readable_everywhere(data, state)
+        assert data == serialize_exact(state)
+
+
+def test_rmw_serialize_pads_a_joint_state_with_stray_bytes() -> None:
+    # Why the templates do not come from rclpy.serialization: its length is rmw_fastrtps's
+    # estimate, 8 bytes longer than the message for a JointState with empty position and
+    # velocity, and rosbags refuses it. If a newer rmw fixes this, this test says so.
+    state = coil_state(0, [1.0, 2.0], ["x_loop", "y"])
+    exact = serialize_exact(state)
+    estimated = bytes(serialize_message(state))
+    assert len(estimated) == len(exact) + 8
+    with pytest.raises(Exception, match="size mismatch"):
+        STORE.deserialize_cdr(estimated, "sensor_msgs/msg/JointState")
+
+
+def test_template_bytes_equal_the_wire_bytes_of_a_normal_publish(ros_context) -> None:
+    # Padding rclpy leaves uninitialised on the wire is zero here: compare all but those bytes.
+    names = ["x_loop", "y", "zz", "saddle_a"]
+    state = coil_state(5_000_000, [0.5, -1.0, 2.0, -3.5], names)
+    template = CdrTemplate(coil_state(0, np.zeros(4), names), [f"effort[{i}]" for i in range(4)])
+    ours = template.fill(5_000_000, [0.5, -1.0, 2.0, -3.5])
+    wire = wire_bytes(ros_context, state)
+    assert len(ours) == len(wire)
+    # the bytes rosbags reads back as the same message from both
+    assert STORE.deserialize_cdr(wire, "sensor_msgs/msg/JointState").name == names
+    assert serialize_exact(deserialize_message(wire, JointState)) == ours
+
+
+def test_same_message_same_bytes_every_time() -> None:
+    names = ["a", "bb", "ccc"]
+    first = CdrTemplate(coil_state(0, np.zeros(3), names), [f"effort[{i}]" for i in range(3)])
+    second = CdrTemplate(coil_state(0, np.zeros(3), names), [f"effort[{i}]" for i in range(3)])
+    assert first.fill(3, [1.0, 2.0, 3.0]) == second.fill(3, [1.0, 2.0, 3.0])
 
 
 def test_fields_it_cannot_fill_are_refused() -> None:

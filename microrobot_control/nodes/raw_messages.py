@@ -4,20 +4,60 @@ Building a nav_msgs/Odometry in Python and publishing it costs about 90 us of CP
 machine; filling the stamp and six doubles of a serialised template and publishing the bytes
 (rclpy's ``publish`` takes ``bytes``) about 25 us. Worth it on the 1 kHz path for messages no
 node in the process reads as objects (the plant's measurement and ground truth, the coil
-currents). The bytes are those rclpy would have produced for the same values (tested).
+currents).
+
+The template is serialised by ``rosbags``, not by ``rclpy.serialization.serialize_message``:
+that function returns rmw_fastrtps's *estimated* size, not the serialised length, so for a
+message with empty float64 sequences (a ``JointState`` with only ``effort``) its bytes end in
+8 bytes of whatever was in memory, and padding bytes are left uninitialised too. Published, such
+bytes are what a subscriber (and the recorder) receives; rosbags refuses them ("CDR message size
+mismatch"). The bytes here are exact CDR with zero padding: the same bytes a normal rclpy
+publish puts on the wire, up to the padding's content, and the same every run (tested).
 """
 
 from __future__ import annotations
 
 import struct
+from array import array
 from collections.abc import Sequence
 from functools import reduce
 from typing import Any
 
-from rclpy.serialization import serialize_message
+import numpy as np
+from rclpy.serialization import deserialize_message
+from rosbags.typesys import Stores, get_typestore
 
 _STAMP = struct.Struct("<iI")
 _F64 = struct.Struct("<d")
+_STORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def serialize_exact(msg: Any) -> bytes:
+    """A ROS message as exact little-endian CDR (its true length, zero padding)."""
+    return bytes(_STORE.serialize_cdr(_to_rosbags(msg), _type_name(msg)))
+
+
+def _type_name(msg: Any) -> str:
+    package = type(msg).__module__.split(".", 1)[0]
+    return f"{package}/msg/{type(msg).__name__}"
+
+
+def _to_rosbags(msg: Any) -> Any:
+    """The same message as an instance of rosbags' class for its type."""
+    fields = {}
+    for name in msg.get_fields_and_field_types():
+        fields[name] = _value(getattr(msg, name))
+    return _STORE.types[_type_name(msg)](**fields)
+
+
+def _value(value: Any) -> Any:
+    if hasattr(value, "get_fields_and_field_types"):
+        return _to_rosbags(value)
+    if isinstance(value, list):
+        return [_value(item) for item in value]
+    if isinstance(value, (array, np.ndarray)):
+        return np.asarray(value)  # the element type is kept ('d' -> float64, ...)
+    return value
 
 
 class CdrTemplate:
@@ -44,7 +84,7 @@ class CdrTemplate:
         ]
         for path, value in zip(fields, sentinels, strict=True):
             _assign(probe, path, value)
-        data = serialize_message(probe)
+        data = serialize_exact(probe)
         if len(data) < 12 or data[0] != 0 or data[1] != 1:
             raise ValueError("not a little-endian CDR message")
         self.offsets: list[int] = []
@@ -54,7 +94,7 @@ class CdrTemplate:
             if at < 0 or data.find(pattern, at + 1) >= 0:
                 raise ValueError(f"field {path}: not found once in the serialised message")
             self.offsets.append(at)
-        self._template = bytes(serialize_message(msg))
+        self._template = serialize_exact(msg)
         if len(self._template) != len(data):
             raise ValueError("the template's size depends on the filled fields")
         self._pack = struct.Struct("<" + "d" * len(fields)) if self._contiguous() else None
@@ -76,9 +116,7 @@ class CdrTemplate:
 
 
 def _copy(msg: Any) -> Any:
-    from rclpy.serialization import deserialize_message
-
-    return deserialize_message(serialize_message(msg), type(msg))
+    return deserialize_message(serialize_exact(msg), type(msg))
 
 
 def _assign(msg: Any, path: str, value: float) -> None:
