@@ -891,8 +891,9 @@ def read_coil_currents(path: str | Path) -> CoilCurrents | None:
             return None
         stamps, rows, names = [], [], None
         for _, _, raw in reader.messages(connections=reader.topics[topic].connections):
-            # Parsed here, not by rosbags: its strict size check rejects what Fast CDR writes
-            # for an empty float64 sequence after names of some lengths (padding).
+            # Parsed here, several times faster than a full deserialisation. It also reads the
+            # sessions recorded before the coil driver's bytes were exact CDR (8 stray bytes
+            # at the end, which rosbags' strict size check refuses).
             try:
                 stamp, these, effort = _parse_joint_state(raw)
             except (ValueError, struct.error, UnicodeDecodeError) as exc:
