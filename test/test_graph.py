@@ -11,12 +11,18 @@ import json
 import os
 import random
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
+from microrobot_control.bags import (
+    read_coil_currents,
+    read_session,
+    synthetic_reference,
+    write_reference_bag,
+)
 from microrobot_control.config import CONFIG_DIR, load_robot
 
 REPO = Path(__file__).resolve().parent.parent
@@ -87,7 +93,7 @@ def lockstep_runs(foreign_bag, tmp_path_factory):
     return runs
 
 
-def test_lockstep_session_completes_cleanly(lockstep_runs):
+def test_lockstep_session_completes_cleanly(lockstep_runs, decode_every_message):
     for proc, out in lockstep_runs.values():
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
         assert "every node exited cleanly" in proc.stdout
@@ -98,6 +104,9 @@ def test_lockstep_session_completes_cleanly(lockstep_runs):
         latencies = np.array(record["latencies_s"])
         assert len(latencies) >= record["steps"] - 1
         assert np.all(latencies > 0) and record["wall_s"] > 0
+    # every message of every recorded topic is readable by rosbags and by the mcap decoder
+    counts = decode_every_message(lockstep_runs["a"][1] / "bag")
+    assert {"/coil_currents", "/applied_gradient", "/diagnostics", "/clock"} <= set(counts)
 
 
 def test_lockstep_graph_tracks_the_bag(lockstep_runs, foreign_bag):
@@ -123,6 +132,117 @@ def test_lockstep_graph_tracks_the_bag(lockstep_runs, foreign_bag):
     assert len(figures) >= 6 and all(f.stat().st_size > 0 for f in figures)
 
 
+#: What one lock-step step is made of, compared across runs by stamp.
+STEP_TOPICS = {
+    "ground_truth": ("position", "velocity"),
+    "measured_position": ("position",),
+    "state_estimate": ("position", "velocity"),
+    "gradient_command": ("vector",),
+    "applied_gradient": ("vector",),
+}
+STEP_NS = 1_000_000
+
+
+def steps_by_stamp(bag: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per topic of a step, the stamps (sorted, once each) and their values. A step published
+    again is recorded again: every copy of a stamp must carry the same values. The coil
+    driver's shutdown zero, stamped 1 ns after the last step it answered, is not a step."""
+    session = read_session(bag)
+    out = {}
+    for name, fields in STEP_TOPICS.items():
+        series = getattr(session, name)
+        out[name] = _once_per_stamp(name, series.stamp_ns, np.hstack([series[f] for f in fields]))
+    currents = read_coil_currents(bag)
+    assert currents is not None
+    out["coil_currents"] = _once_per_stamp("coil_currents", currents.stamp_ns, currents.current)
+    off_grid = out["applied_gradient"][0] % STEP_NS != 0
+    assert off_grid.sum() == 1 and np.all(out["applied_gradient"][1][off_grid] == 0.0)
+    assert np.all(out["applied_gradient"][0][off_grid] % STEP_NS == 1)
+    out["applied_gradient"] = tuple(x[~off_grid] for x in out["applied_gradient"])
+    on_grid = out["coil_currents"][0] % STEP_NS == 0
+    out["coil_currents"] = tuple(x[on_grid] for x in out["coil_currents"])
+    return out
+
+
+def _once_per_stamp(name: str, stamps: np.ndarray, values: np.ndarray):
+    unique, first, inverse = np.unique(stamps, return_index=True, return_inverse=True)
+    differ = ~np.all(values == values[first][inverse], axis=1)
+    assert not differ.any(), f"{name}: stamp {stamps[differ][0]} recorded with two values"
+    return unique, values[first]
+
+
+def assert_same_steps(quiet: Path, other: Path, what: str) -> None:
+    """Every step of the quiet run is in the other run, bit for bit, and no other step."""
+    a, b = steps_by_stamp(quiet / "bag"), steps_by_stamp(other / "bag")
+    for name, (stamps, values) in a.items():
+        other_stamps, other_values = b[name]
+        missing = np.setdiff1d(stamps, other_stamps)
+        extra = np.setdiff1d(other_stamps, stamps)
+        assert not missing.size, f"{what}: {name}: {missing.size} stamps missing, from {missing[0]}"
+        assert not extra.size, f"{what}: {name}: {extra.size} stamps more, from {extra[0]}"
+        assert len(stamps) >= 3000
+        differ = ~np.all(values == other_values, axis=1)
+        assert not differ.any(), (
+            f"{what}: {name}: {differ.sum()} steps differ, the first at {stamps[differ][0]} ns"
+        )
+
+
+@pytest.fixture(scope="module")
+def loaded_run(foreign_bag, tmp_path_factory):
+    """Run a's seed while two busy processes (one per core here) take the CPU."""
+    out = tmp_path_factory.mktemp("graph") / "loaded"
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        proc = run_graph("--bag", foreign_bag, "--out", out, "--seed", "7")
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    return proc, out
+
+
+@pytest.fixture(scope="module")
+def hostile_timing_run(foreign_bag, tmp_path_factory):
+    """Run a's seed with the timing lock-step must not depend on pushed to extremes: /clock
+    only every 0.5 s of sim time (a node deciding by its clock sees it lag by up to 500
+    steps) and every step not answered within 10 ms of wall time published again (hundreds
+    of repeated steps, answered twice or more through the whole chain)."""
+    out = tmp_path_factory.mktemp("graph") / "hostile"
+    params = out.parent / "hostile.yaml"
+    params.write_text(
+        "plant_simulator:\n  ros__parameters:\n    clock_period: 0.5\n    retry_period: 0.01\n"
+        "bag_player:\n  ros__parameters:\n    lookahead: 1.0\n",
+        encoding="utf-8",
+    )
+    return run_graph(
+        "--bag", foreign_bag, "--out", out, "--seed", "7", "--params-file", params
+    ), out
+
+
+def test_lockstep_is_bit_for_bit_under_load(lockstep_runs, loaded_run):
+    proc, out = loaded_run
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert_same_steps(lockstep_runs["a"][1], out, "loaded")
+
+
+def test_lockstep_is_bit_for_bit_with_a_lagging_clock_and_repeated_steps(
+    lockstep_runs, hostile_timing_run
+):
+    proc, out = hostile_timing_run
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert_same_steps(lockstep_runs["a"][1], out, "hostile timing")
+    # the timing really was hostile: steps were published again and answered again
+    session = read_session(out / "bag")
+    assert len(session.measured_position) > len(np.unique(session.measured_position.stamp_ns))
+    repeated = [
+        int(s.values["repeated_steps"])
+        for d in session.diagnostics
+        for s in d.status
+        if s.name.endswith("coil_driver") and "repeated_steps" in s.values
+    ]
+    assert repeated and max(repeated) > 0
+
+
 def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
     truths = {}
     for name, (_, out) in lockstep_runs.items():
@@ -135,6 +255,8 @@ def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
         assert n >= 3000
         np.testing.assert_array_equal(truths["a"][0][:n], truths[same][0][:n])
         np.testing.assert_array_equal(truths["a"][1][:n], truths[same][1][:n])
+    for same in ("b", "d", "e"):
+        assert_same_steps(lockstep_runs["a"][1], lockstep_runs[same][1], f"run {same}")
     m = min(n, len(truths["c"][0]))
     assert not np.array_equal(truths["a"][1][:m], truths["c"][1][:m])
 

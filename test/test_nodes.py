@@ -225,13 +225,6 @@ def scenario():
 # coil_driver
 
 
-def set_sim_time(graph: Graph, node: Any, t_ns: int) -> None:
-    clock = graph.publisher(Clock, common.CLOCK, common.CLOCK_QOS)
-    graph.matched(clock)
-    clock.publish(Clock(clock=common.ns_to_stamp(t_ns)))
-    assert graph.spin_until(lambda: node.get_clock().now().nanoseconds == t_ns)
-
-
 GRADIENT_ONLY = Parameter("actuation", Parameter.Type.STRING, "gradient")
 
 
@@ -239,31 +232,84 @@ def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME, GRADIENT_ONLY]))
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    graph.matched(command, measured)
+    # Lock-step decides by stamps: no /clock at all (the node's clock stays at 0), a step 2.5 s
+    # ahead of it is applied once the plant's measurement of that step is there.
     t = 2_500 * MS
-    set_sim_time(graph, driver, t)  # well past future_tolerance from sim time 0
-
-    command.publish(vector_msg(t, [1.0, -1.0, 0.01]))
-    assert graph.spin_until(lambda: len(applied) == 1)
-    assert stamp_ns(applied[0]) == t
+    where = [1e-3, 1e-3, 2.5e-3]
+    for k, u in enumerate(([1.0, -1.0, 0.01], [math.nan, 0.01, 0.01], [0.01, 0.02, -0.03])):
+        command.publish(vector_msg(t + k * MS, u))
+        measured.publish(point_msg(t + k * MS, where))
+    assert graph.spin_until(lambda: len(applied) == 3)
+    assert driver.get_clock().now().nanoseconds == 0
+    assert [stamp_ns(m) for m in applied] == [t, t + MS, t + 2 * MS]
     assert applied[0].header.frame_id == common.VESSEL_FRAME
     np.testing.assert_allclose(vec3(applied[0].vector), [U_MAX, -U_MAX, 0.01], rtol=1e-6)
-
-    command.publish(vector_msg(t + MS, [math.nan, 0.01, 0.01]))
-    assert graph.spin_until(lambda: len(applied) == 2)
-    assert stamp_ns(applied[1]) == t + MS
-    np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
-
-    command.publish(vector_msg(t + 2 * MS, [0.01, 0.02, -0.03]))
-    assert graph.spin_until(lambda: len(applied) == 3)
+    np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)  # non-finite
     np.testing.assert_allclose(vec3(applied[2].vector), [0.01, 0.02, -0.03], rtol=1e-12)
+    assert driver.count["refused"] == 1
 
     driver.on_shutdown()
     assert graph.spin_until(lambda: len(applied) == 4)
     np.testing.assert_allclose(vec3(applied[3].vector), np.zeros(3), atol=0.0)
+    # after the last step's answer, and not a step's stamp
+    assert stamp_ns(applied[3]) == t + 2 * MS + 1
+
+
+def test_coil_driver_lockstep_command_waits_for_its_measurement(graph: Graph) -> None:
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME, GRADIENT_ONLY]))
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    graph.matched(command, measured)
+    # a command of a step the plant never published is not applied
+    command.publish(vector_msg(10 * MS, [0.01, 0.0, 0.0]))
+    graph.spin_for(WINDOW)
+    assert applied == []
+    # its measurement first, then the command: the same answer either way
+    measured.publish(point_msg(11 * MS, [0.0, 0.0, 0.0]))
+    graph.spin_for(WINDOW)
+    assert applied == []
+    command.publish(vector_msg(11 * MS, [0.02, 0.0, 0.0]))
+    assert graph.spin_until(lambda: len(applied) == 1)
+    assert stamp_ns(applied[0]) == 11 * MS
+    assert vec3(applied[0].vector)[0] == 0.02
+    # the step before the last answered one came too late: the plant has moved on
+    measured.publish(point_msg(10 * MS, [0.0, 0.0, 0.0]))
+    graph.spin_for(WINDOW)
+    assert len(applied) == 1
+    assert driver.get_clock().now().nanoseconds == 0  # all of it without a clock
+
+
+def test_coil_driver_answers_a_repeated_step_again_without_redoing_it(graph: Graph) -> None:
+    from sensor_msgs.msg import JointState
+
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    currents = graph.inbox(JointState, common.COIL_CURRENTS)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    graph.matched(command, measured)
+    where = [1e-3, 1e-3, 2.5e-3]
+    command.publish(vector_msg(5 * MS, [0.01, -0.02, 0.03]))
+    measured.publish(point_msg(5 * MS, where))
+    assert graph.spin_until(lambda: len(applied) == 1 and len(currents) == 1)
+    energy = driver.thermal.total_energy
+    assert energy > 0.0
+    # the plant publishes step 5 again (no answer in time), and the chain answers it again:
+    # the driver sends the same gradient and currents, and the coils do not heat twice
+    measured.publish(point_msg(5 * MS, where))
+    command.publish(vector_msg(5 * MS, [0.01, -0.02, 0.03]))
+    assert graph.spin_until(lambda: len(applied) == 2 and len(currents) == 2)
+    assert applied[1] == applied[0]
+    assert currents[1].effort == currents[0].effort and stamp_ns(currents[1]) == 5 * MS
+    assert driver.thermal.total_energy == energy
+    assert driver.count["repeated_steps"] == 1 and driver.count["applied"] == 1
 
 
 def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
-    driver = graph.add(
+    graph.add(
         CoilDriver(
             context=graph.ctx,
             parameter_overrides=[
@@ -275,10 +321,12 @@ def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
     )
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    graph.matched(command, measured)
     t = 40 * MS
-    set_sim_time(graph, driver, t)
     u = np.array([1.0, -1.0, 0.01])
     command.publish(vector_msg(t, u))
+    measured.publish(point_msg(t, [0.0, 0.0, 0.0]))
     assert graph.spin_until(lambda: len(applied) == 1)
     assert stamp_ns(applied[0]) == t
     np.testing.assert_allclose(vec3(applied[0].vector), u * U_MAX / 1.0, rtol=1e-6)
@@ -337,7 +385,6 @@ def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
     t = 40 * MS
-    set_sim_time(graph, driver, t)
     graph.matched(command, measured)
     where = np.array([1e-3, 1e-3, 2.5e-3])
     u = np.array([0.01, -0.02, 0.03])

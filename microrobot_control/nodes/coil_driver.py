@@ -9,13 +9,23 @@ currents at the robot's measured position (:mod:`microrobot_control.allocation`:
 B0 and the gradient, within each coil's current limit, derated as it heats,
 :mod:`microrobot_control.thermal`), with the same policy where the coils cannot reach the
 request; the applied gradient is the one those currents produce. ``actuation: gradient`` keeps
-the gradient-only stage (the paper's model). In lock-step the currents for step k use the
-measurement stamped k (the command waits for it), so runs stay reproducible.
+the gradient-only stage (the paper's model).
 
-A command that is non-finite, stale, or from the future is refused and zero gradient (zero
-current) is applied; on wall time a watchdog applies zero when commands stop; on shutdown zero
-is published before the process exits. Diagnostics warn while a coil derates and report an
-error at its maximum temperature.
+**Lock-step** (``use_sim_time``): every decision is made by stamps. The command of step k is
+joined with the measurement stamped k (:class:`~microrobot_control.stamps.StampJoin`), which
+says the plant really published that step and, with the coil model, where to allocate; a
+command waits for it, whatever order the two arrive in. Each step is worked out once: a step
+the plant publishes again is answered with the same gradient and currents, without allocating
+or heating the coils again (:class:`~microrobot_control.stamps.StepAnswers`). Nothing here
+reads the node's clock: it comes from a ``/clock`` subscription, which under load lags (the
+"command from the future" check against it once zeroed one step's gradient of a loaded run).
+
+**Wall time**: a command that is non-finite, stale or from the future (against the node's
+clock) is refused and zero gradient (zero current) is applied; a watchdog applies zero when
+commands stop. In both modes a non-finite command is refused, and on shutdown zero is published
+before the process exits (in lock-step stamped 1 ns after the last step answered, so that it is
+never taken for a step's answer). Diagnostics warn while a coil derates and report an error at
+its maximum temperature.
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ from sensor_msgs.msg import JointState
 
 from ..config import config_path, load_robot
 from ..errors import MicrorobotError
+from ..stamps import StampJoin, StepAnswers, StepKind
 from . import common
 from .raw_messages import CdrTemplate
 
@@ -124,9 +135,9 @@ class CoilDriver(Node):
         self.allocator = self.thermal = None
         if self.actuation == "coils":
             self._load_coils(coils_file, phantom_file, bias_field, sample_period)
-        self.position: np.ndarray | None = None
-        self.positions: dict[int, np.ndarray] = {}
-        self.pending: dict[int, np.ndarray] = {}
+        self.position: np.ndarray | None = None  # wall time: the newest measurement
+        self.join = StampJoin(("command", "position"))  # lock-step
+        self.answers = StepAnswers()  # lock-step
         self.pub = common.make_publisher(
             self, Vector3Stamped, common.APPLIED_GRADIENT, common.CHAIN_QOS
         )
@@ -144,6 +155,8 @@ class CoilDriver(Node):
             self.currents_pub = common.make_publisher(
                 self, JointState, common.COIL_CURRENTS, common.CHAIN_QOS
             )
+        if self.allocator is not None or self.lockstep:
+            # Lock-step needs the measurement of every step, with or without the coil model.
             common.make_subscription(
                 self,
                 PointStamped,
@@ -152,6 +165,8 @@ class CoilDriver(Node):
                 common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
             )
         self.count = {"applied": 0, "saturated": 0, "refused": 0, "watchdog_zeros": 0}
+        if self.lockstep:
+            self.count["repeated_steps"] = 0
         if self.allocator is not None:
             self.count["coil_limited"] = 0
         self.fault = ""
@@ -197,6 +212,9 @@ class CoilDriver(Node):
     def on_command(self, msg: Vector3Stamped) -> None:
         stamp = common.stamp_to_ns(msg.header.stamp)
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
+        if self.lockstep:
+            self.on_step_input("command", stamp, u)
+            return
         now = self.get_clock().now().nanoseconds
         self.last_command_wall = self.get_clock().now()
         fault = detail = ""
@@ -204,47 +222,67 @@ class CoilDriver(Node):
             fault = "non-finite gradient command"
         elif stamp - now > self.future_tolerance * 1e9:
             fault, detail = "command from the future", f"{(stamp - now) * 1e-9:.3f} s ahead"
-        elif not self.lockstep and now - stamp > self.timeout * 1e9:
+        elif now - stamp > self.timeout * 1e9:
             fault, detail = "stale command", f"{(now - stamp) * 1e-9:.4f} s old"
         if fault:
-            self.count["refused"] += 1
-            self.fail(fault, detail)
-            self.publish(stamp, np.zeros(3))
+            self.refuse(stamp, fault, detail)
             return
+        if self.allocator is None:
+            self.apply(stamp, u, None)
+        elif self.position is None:
+            self.refuse(stamp, "no measured position to allocate currents at")
+        else:
+            self.apply(stamp, u, self.position)
+
+    def on_measurement(self, msg: PointStamped) -> None:
+        p = np.array([msg.point.x, msg.point.y, msg.point.z])
+        if not self.lockstep:
+            if np.isfinite(p).all():
+                self.position = p
+            return
+        self.on_step_input("position", common.stamp_to_ns(msg.header.stamp), p)
+
+    # -- lock-step -------------------------------------------------------------------------------
+    def on_step_input(self, name: str, stamp: int, value: np.ndarray) -> None:
+        """Lock-step: the command or the measurement of step ``stamp``; answer the step once
+        both are in, or again if it is the last step answered."""
+        kind = self.answers.kind(stamp)
+        if kind is StepKind.OLD:
+            return  # the plant has taken that step's answer and moved on
+        if kind is StepKind.REPEAT:
+            if name == "command":  # one answer per repeated command, not per input
+                self.count["repeated_steps"] += 1
+                self.publish_answer(stamp, *self.answers.answer)
+            return
+        joined = self.join.add(name, stamp, value)
+        if joined is None:
+            return
+        u, position = joined["command"], joined["position"]
+        if not np.isfinite(u).all():
+            self.refuse(stamp, "non-finite gradient command")
+        elif self.allocator is not None and not np.isfinite(position).all():
+            self.refuse(stamp, "non-finite measured position: no currents can be allocated")
+        else:
+            self.apply(stamp, u, position)
+        self.join.forget_through(stamp)
+
+    # -- working out a step ----------------------------------------------------------------------
+    def refuse(self, stamp: int, kind: str, detail: str = "") -> None:
+        """Zero gradient and zero current for this step, with the fault counted and logged."""
+        self.count["refused"] += 1
+        self.fail(kind, detail)
+        self.publish(stamp, np.zeros(3))
+
+    def apply(self, stamp: int, u: np.ndarray, position: np.ndarray | None) -> None:
+        """The force limit, then (with the coil model) the currents at ``position``."""
         applied = saturate(u, self.u_max, self.policy)
         if (applied != u).any():
             self.count["saturated"] += 1
         if self.allocator is not None:
-            position = self.positions.pop(stamp, None) if self.lockstep else self.position
-            if position is None:
-                if self.lockstep:  # the measurement of this step is still on its way
-                    self.pending[stamp] = applied
-                    return
-                self.count["refused"] += 1
-                self.fail("no measured position to allocate currents at")
-                self.publish(stamp, np.zeros(3))
-                return
             self.allocate(stamp, position, applied)
             return
         self.fault = ""
         self.publish(stamp, applied)
-
-    def on_measurement(self, msg: PointStamped) -> None:
-        p = np.array([msg.point.x, msg.point.y, msg.point.z])
-        if not np.isfinite(p).all():
-            return
-        stamp = common.stamp_to_ns(msg.header.stamp)
-        self.position = p
-        if not self.lockstep:
-            return
-        waiting = self.pending.pop(stamp, None)
-        if waiting is not None:
-            self.allocate(stamp, p, waiting)
-            return
-        self.positions[stamp] = p
-        if len(self.positions) > 2000:  # measurements whose command never came (retries)
-            for old in sorted(self.positions)[:-1000]:
-                del self.positions[old]
 
     def allocate(self, stamp: int, position: np.ndarray, gradient: np.ndarray) -> None:
         """Currents for ``gradient`` at ``position``; publish them and what they produce."""
@@ -253,9 +291,7 @@ class CoilDriver(Node):
                 position, gradient, limits=self.thermal.current_limits()
             )
         except (ValueError, MicrorobotError) as exc:
-            self.count["refused"] += 1
-            self.fail("allocation failed", str(exc))
-            self.publish(stamp, np.zeros(3))
+            self.refuse(stamp, "allocation failed", str(exc))
             return
         if result.saturated:
             self.count["coil_limited"] += 1
@@ -278,20 +314,31 @@ class CoilDriver(Node):
         """Publish the applied gradient (and, with the coil model, the currents behind it:
         zero unless given) and heat the coils for one period with those currents.
 
-        The gradient goes first: the plant waits for it, the currents are a record."""
-        msg = common.vector3_stamped(stamp, u)
-        self.pub.publish(msg)
-        self.last_stamp = stamp
-        self.applied_nonzero = bool((u != 0.0).any())
-        self.count["applied"] += 1
+        The gradient goes first: the plant waits for it, the currents are a record. In
+        lock-step the step's answer is kept, for a repeat of the step."""
         if self.allocator is not None:
             self.currents = self.zero_currents if currents is None else currents
             self.thermal.step(self.currents)
-            self.currents_pub.publish(self.currents_cdr.fill(stamp, self.currents.tolist()))
+        self.publish_answer(stamp, u, self.currents if self.allocator is not None else None)
+        self.last_stamp = stamp
+        self.applied_nonzero = bool((u != 0.0).any())
+        self.count["applied"] += 1
+        if self.lockstep:
+            self.answers.record(stamp, (u, self.currents if self.allocator is not None else None))
+
+    def publish_answer(self, stamp: int, u: np.ndarray, currents: np.ndarray | None) -> None:
+        self.pub.publish(common.vector3_stamped(stamp, u))
+        if currents is not None:
+            self.currents_pub.publish(self.currents_cdr.fill(stamp, currents.tolist()))
 
     def on_shutdown(self) -> None:
-        """Leave the coils at zero: the last word of the driver is a zero gradient."""
-        stamp = self.last_stamp if self.last_stamp is not None else 0
+        """Leave the coils at zero: the last word of the driver is a zero gradient. In
+        lock-step it is stamped 1 ns after the last step answered: after everything it
+        follows, and never a step's stamp, so never taken for a step's answer."""
+        if self.lockstep:
+            stamp = self.last_stamp + 1 if self.last_stamp is not None else 0
+        else:
+            stamp = self.get_clock().now().nanoseconds
         self.publish(stamp, np.zeros(3))
         self.get_logger().info("coil driver stopped: zero gradient published")
 

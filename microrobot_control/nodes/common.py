@@ -46,6 +46,7 @@ from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -468,6 +469,31 @@ def make_executor(*, context: Any = None):
     raise NodeConfigError(f"MICROROBOT_EXECUTOR={kind!r}: must be 'lean', 'single' or 'events'")
 
 
+def flush_publishers(nodes: Sequence[Node], *, timeout_s: float = 2.0) -> bool:
+    """Wait until every reliable sample the nodes published is acknowledged by every matched
+    subscription (in its history), for at most ``timeout_s`` [s] in all; True if it was.
+
+    A process that exits right after publishing loses what DDS has not delivered yet: the coil
+    driver's last zero, or the end of a session a recorder that lags under load still has to
+    receive (in lock-step a missing step in the bag reads as a missing step of the run).
+    """
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    acked = True
+    for node in nodes:
+        for publisher in node.publishers:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return False
+            try:
+                done = publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            except (_rclpy.InvalidHandle, _rclpy.RCLError):  # gone, or the RMW cannot tell
+                continue
+            acked = acked and done
+    return acked
+
+
 def run(
     node_factory: Callable[[], Node | list[Node]], name: str, args: list[str] | None = None
 ) -> int:
@@ -524,6 +550,8 @@ def run(
             finisher = getattr(node, "on_shutdown", None)
             if finisher is not None and rclpy.ok():
                 finisher()
+        if rclpy.ok():
+            flush_publishers(nodes)
         for node in nodes:
             status = status or int(getattr(node, "exit_status", 0))
             node.destroy_node()

@@ -7,8 +7,12 @@ numpy verifier (Theorem 2, LMIs 51-52) before anything is published.
 
 The reference at a measurement's stamp is interpolated linearly between the two samples around
 it. On sim time (lock-step) the controller waits until it has the estimate, the measurement and
-a reference sample at or after the stamp; on wall time it uses the latest of each, and commands
-zero gradient (with a diagnostics error) when an input is stale or non-finite.
+a reference sample at or after the stamp, and subscribes to ``reference`` transient local, so
+that samples published before it matched the source still arrive (a volatile subscription
+matched late lost them, and the held reference then depended on discovery timing). A step
+before the reference's first sample holds that sample's position at rest, said in the log and
+counted in diagnostics (``held_before_reference``). On wall time it uses the latest of each,
+and commands zero gradient (with a diagnostics error) when an input is stale or non-finite.
 """
 
 from __future__ import annotations
@@ -36,17 +40,27 @@ class ReferenceBuffer:
         self.stamps: list[int] = []
         self.values: list[np.ndarray] = []  # (3, 3): p, v, a
         self.keep_ns = keep_ns
+        self.first: int | None = None  # stamp of the first sample ever added
 
-    def add(self, stamp: int, value: np.ndarray) -> None:
+    def add(self, stamp: int, value: np.ndarray) -> bool:
+        """Add a sample; False (and nothing added) if it is older than the newest one."""
         if self.stamps and stamp <= self.stamps[-1]:
             if stamp == self.stamps[-1]:
                 self.values[-1] = value
-            return  # out of order: ignore
+                return True
+            return False
+        if not self.stamps:
+            self.first = stamp
         self.stamps.append(stamp)
         self.values.append(value)
+        return True
 
     def newest(self) -> int | None:
         return self.stamps[-1] if self.stamps else None
+
+    def begins_after(self, stamp: int) -> bool:
+        """Whether ``stamp`` lies before the first sample ever added (held, not interpolated)."""
+        return self.first is not None and stamp < self.first
 
     def at(self, stamp: int) -> np.ndarray | None:
         """p, v, a at ``stamp``; before the first sample, hold its position at rest."""
@@ -167,7 +181,7 @@ class ControllerNode(Node):
             MultiDOFJointTrajectory,
             common.REFERENCE,
             self.on_reference,
-            common.REFERENCE_INPUT_QOS,
+            common.REFERENCE_QOS if self.lockstep else common.REFERENCE_INPUT_QOS,
         )
         self.reference = ReferenceBuffer(keep_ns=int(1e9))
         self.estimates: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -180,9 +194,12 @@ class ControllerNode(Node):
             "zero_commands": 0,
             "refused_inputs": 0,
             "duplicates": 0,
+            "reference_out_of_order": 0,
+            "held_before_reference": 0,
         }
         self.fault = ""
         self.fault_log = common.FaultLog(self.get_logger(), prefix="zero gradient: ")
+        self.input_log = common.FaultLog(self.get_logger())
         self.hold: np.ndarray | None = None
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
@@ -208,7 +225,11 @@ class ControllerNode(Node):
         if not np.isfinite(value).all():
             self.count["refused_inputs"] += 1
             return
-        self.reference.add(common.stamp_to_ns(msg.header.stamp), value)
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        if not self.reference.add(stamp, value):
+            self.count["reference_out_of_order"] += 1
+            self.input_log("reference sample older than the newest one, ignored", f"{stamp} ns")
+            return
         if self.lockstep:
             self.process()
 
@@ -295,6 +316,13 @@ class ControllerNode(Node):
             self.count["refused_inputs"] += 1
             self.zero(stamp, "non-finite estimate or measurement")
             return
+        if self.reference.begins_after(stamp):
+            if not self.count["held_before_reference"]:
+                self.get_logger().warning(
+                    f"the reference begins at {self.reference.first * 1e-9:.6f} s, after this "
+                    f"step ({stamp * 1e-9:.6f} s): holding its first position until then"
+                )
+            self.count["held_before_reference"] += 1
         u = self.controller.update(p_hat, v_hat, y, ref[0], ref[1], ref[2], dt=dt)
         if self.controller.saturated.any():
             self.count["saturated"] += 1

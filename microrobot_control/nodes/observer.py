@@ -149,7 +149,9 @@ class ObserverNode(Node):
             return
         if self.last_stamp is not None and stamp < self.last_stamp:
             return
-        self.applied[stamp] = u
+        # The first answer of a step is the one the plant advanced with (a step published
+        # again is answered again, with the same gradient).
+        self.applied.setdefault(stamp, u)
         self.process()
 
     # -- lock-step ordering -----------------------------------------------------------------
