@@ -42,11 +42,14 @@ print(sys.executable) if ok else sys.exit(1)' 2>/dev/null)" && [ -n "$exe" ]; th
 
 # Fingerprint of the files that decide what the venv holds.
 _install_stamp() {
-    cat "$REPO/setup.py" "$REPO/package.xml" "$REPO/setup.cfg" | sha256sum | cut -d' ' -f1
+    cat "$REPO/setup.py" "$REPO/package.xml" "$REPO/setup.cfg" "$REPO/constraints.txt" \
+        | sha256sum | cut -d' ' -f1
 }
 
-# Create $REPO/.venv if missing, (re)install the package with its test extras when setup.py,
-# setup.cfg or package.xml changed since the last install, and put .venv/bin first on PATH.
+# Create $REPO/.venv if missing, (re)install the package with its test extras, every
+# dependency at the version constraints.txt pins (scripts/refresh_constraints rewrites it),
+# when setup.py, setup.cfg, package.xml or constraints.txt changed since the last install, and
+# put .venv/bin first on PATH.
 # pip runs with -qq: errors only (-q would still print one warning per missing local index entry).
 bootstrap_venv() {
     local venv="$REPO/.venv"
@@ -63,7 +66,8 @@ bootstrap_venv() {
     want="$(_install_stamp)"
     if [ "$(cat "$stamp_file" 2>/dev/null || true)" != "$want" ]; then
         echo "bootstrapping .venv (first run only)..."
-        "$venv/bin/python" -m pip install -qq --disable-pip-version-check -e "$REPO[test]"
+        "$venv/bin/python" -m pip install -qq --disable-pip-version-check \
+            -c "$REPO/constraints.txt" -e "$REPO[test]"
         echo "$want" >"$stamp_file"
     fi
     export VIRTUAL_ENV="$venv"

@@ -160,3 +160,48 @@ def test_colcon_build_installs_ros_layout(tmp_path: Path, monkeypatch: pytest.Mo
     missing = [name for name in yamls if not (share / "config" / name).is_file()]
     assert not missing, f"config files not installed in {share / 'config'}: {missing}"
     assert (share / "udev" / "99-novint-falcon.rules").is_file()
+
+
+def _canonical(name: str) -> str:
+    import re
+
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _constraints() -> dict[str, str]:
+    pins: dict[str, str] = {}
+    for raw in (REPO / "constraints.txt").read_text(encoding="utf-8").splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        name, sep, version = line.partition("==")
+        assert sep and version.strip(), f"constraints.txt: {raw!r} is not NAME==VERSION"
+        pins[_canonical(name.strip())] = version.strip()
+    return pins
+
+
+def test_constraints_pin_every_dependency_direct_and_transitive() -> None:
+    # Walk the requirements of the installed package (with its test extras) through the
+    # installed distributions: every one reached must be pinned, whatever versions are here.
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+
+    pins = _constraints()
+    seen: set[str] = set()
+    todo = [(PKG, ("test",))]
+    while todo:
+        name, extras = todo.pop()
+        dist = metadata.distribution(name)
+        for text in dist.requires or ():
+            req = Requirement(text)
+            env = [{"extra": e} for e in extras] or [{"extra": ""}]
+            if req.marker is not None and not any(req.marker.evaluate(e) for e in env):
+                continue
+            key = _canonical(req.name)
+            assert key in pins, f"constraints.txt does not pin {req.name} (needed by {name})"
+            if key not in seen:
+                seen.add(key)
+                todo.append((req.name, tuple(req.extras)))
+    assert len(seen) > 20
+    assert _canonical(PKG) not in pins  # the package itself is installed from the checkout
