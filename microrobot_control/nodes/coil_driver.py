@@ -316,10 +316,11 @@ class CoilDriver(Node):
 
         The gradient goes first: the plant waits for it, the currents are a record. In
         lock-step the step's answer is kept, for a repeat of the step."""
+        self.pub.publish(common.vector3_stamped(stamp, u))
         if self.allocator is not None:
             self.currents = self.zero_currents if currents is None else currents
             self.thermal.step(self.currents)
-        self.publish_answer(stamp, u, self.currents if self.allocator is not None else None)
+            self.currents_pub.publish(self.currents_cdr.fill(stamp, self.currents.tolist()))
         self.last_stamp = stamp
         self.applied_nonzero = bool((u != 0.0).any())
         self.count["applied"] += 1
@@ -327,6 +328,7 @@ class CoilDriver(Node):
             self.answers.record(stamp, (u, self.currents if self.allocator is not None else None))
 
     def publish_answer(self, stamp: int, u: np.ndarray, currents: np.ndarray | None) -> None:
+        """Lock-step: a repeated step's answer, sent again as it was."""
         self.pub.publish(common.vector3_stamped(stamp, u))
         if currents is not None:
             self.currents_pub.publish(self.currents_cdr.fill(stamp, currents.tolist()))
