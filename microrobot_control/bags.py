@@ -44,6 +44,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from .errors import MicrorobotError
+from .reference import DerivativeConsistency, derivative_consistency
 
 REFERENCE_TYPE = "trajectory_msgs/msg/MultiDOFJointTrajectory"
 ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
@@ -561,6 +562,13 @@ class ReferenceTrack:
 
     def __len__(self) -> int:
         return len(self.t_ns)
+
+    def consistency(self) -> DerivativeConsistency | None:
+        """How well v is the derivative of p over the stamps, and a of v
+        (:func:`~microrobot_control.reference.derivative_consistency`); None for one sample."""
+        if len(self) < 2:
+            return None
+        return derivative_consistency(self.t_ns, self.p, self.v, self.a)
 
 
 def _check_track(path: Path, topic: str, t: np.ndarray, data: np.ndarray) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -230,3 +231,76 @@ def vessel_reference(
         points, duration_s=duration_s, rate_hz=rate_hz, pause_s=pause
     )
     return TrajectoryReference(t_ns, p, v, a)
+
+
+@dataclass(frozen=True)
+class DerivativeConsistency:
+    """How well sampled p, v, a agree with the times they are stamped with.
+
+    Attributes
+    ----------
+    position : float
+        RMS over the intervals of ``dp / dt - v_mean``, relative to the RMS of v, where
+        ``v_mean = (v0 + v1) / 2 + dt (a0 - a1) / 12`` is the mean velocity over the interval
+        by the corrected trapezoid rule (exact for a constant jerk).
+    velocity : float
+        RMS of ``dv / dt - (a0 + a1) / 2``, relative to the RMS of a (trapezoid rule).
+    intervals : int
+        Number of intervals compared.
+    longest_s : float
+        The longest interval [s].
+    """
+
+    position: float
+    velocity: float
+    intervals: int
+    longest_s: float
+
+
+def derivative_consistency(
+    t_ns: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray
+) -> DerivativeConsistency:
+    """Compare the derivative of position over the stamps with the velocity, and of velocity
+    with the acceleration.
+
+    A reference whose values advance on another time base than its stamps (a filter stepped by
+    a fixed period while the samples are stamped with irregular wall times) disagrees by
+    order 100 %; one stamped on the time base it was computed on agrees up to the quadrature
+    rules' own error, about 1e-4 (position) and a few 1e-2 (velocity) over 55 ms gaps of the
+    Falcon's reference filter, far less over its regular 1 ms steps.
+
+    Parameters
+    ----------
+    t_ns : array_like of int, shape (n,)
+        Stamps [ns], increasing.
+    p, v, a : array_like, shape (n, k)
+        Position [m], velocity [m/s], acceleration [m/s^2].
+
+    Raises
+    ------
+    ValueError
+        Fewer than two samples, shapes that differ, or stamps that do not increase.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    p, v, a = (np.asarray(x, dtype=float) for x in (p, v, a))
+    if len(t) < 2 or not (p.shape == v.shape == a.shape and len(p) == len(t)):
+        raise ValueError("need two or more samples, with p, v and a of the same shape as t")
+    h = (np.diff(t) * 1e-9)[:, None]
+    if np.any(h <= 0.0):
+        raise ValueError("stamps must increase")
+    mean_v = (v[1:] + v[:-1]) / 2 + h * (a[:-1] - a[1:]) / 12
+    mean_a = (a[1:] + a[:-1]) / 2
+
+    def relative(error: np.ndarray, scale: np.ndarray) -> float:
+        norm = float(np.sqrt(np.mean(scale**2)))
+        rms = float(np.sqrt(np.mean(error**2)))
+        if norm == 0.0:
+            return 0.0 if rms == 0.0 else float("inf")
+        return rms / norm
+
+    return DerivativeConsistency(
+        position=relative(np.diff(p, axis=0) / h - mean_v, v),
+        velocity=relative(np.diff(v, axis=0) / h - mean_a, a),
+        intervals=len(h),
+        longest_s=float(h.max()),
+    )

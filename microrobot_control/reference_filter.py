@@ -63,7 +63,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from math import inf, isfinite, pi, sqrt
+from math import ceil, inf, isfinite, pi, sqrt
 from typing import Any
 
 import numpy as np
@@ -304,6 +304,7 @@ class ReferenceFilter:
         self._v = [0.0] * self.dim
         self._a = [0.0] * self.dim
         self._hold: list[float] | None = None
+        self._by_dt: dict[float, tuple[tuple, tuple]] = {}  # discretisations of other steps
         self.limited_steps = 0  # steps where the bounds reduced the jerk (diagnostics)
 
     def __repr__(self) -> str:
@@ -361,56 +362,100 @@ class ReferenceFilter:
         self._a = [0.0] * self.dim
         self._hold = None
 
-    def step(self, x: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Advance one period with the sample `x` [m] held over it; ends a `hold`.
+    def step(
+        self, x: Sequence[float], dt: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance by ``dt`` with the sample `x` [m] held over it; ends a `hold`.
+
+        Parameters
+        ----------
+        x : sequence of float
+            The desired position [m].
+        dt : float, optional
+            The time this step covers [s], default the filter's `dt`. A host loop that missed
+            cycles passes the true elapsed time: a late cycle is a longer step, not a lost
+            one, so p, v and a stay consistent with the times they are stamped with. A step
+            longer than the filter's `dt` is taken as ``ceil(dt / self.dt)`` equal sub-steps
+            with `x` held: the same as one exact step while no bound acts (the linear core is
+            exact for any length), and the bounds keep their invariance argument, which holds
+            for steps of at most `dt` (one long constant-jerk step could leave the velocity
+            ball by ``a dt / 2``).
 
         Returns
         -------
         p, v, a : numpy.ndarray, shape (dim,)
-            State at the end of the period: position [m], velocity [m/s], acceleration [m/s^2].
+            State at the end of the step: position [m], velocity [m/s], acceleration [m/s^2].
 
         Raises
         ------
         ValueError
-            If `x` has the wrong length or is not finite (the state is left unchanged).
+            If `x` has the wrong length or is not finite, or `dt` is not positive (the state
+            is left unchanged).
         """
         target = self._check_point(x, "reference sample", self.dim)
+        steps, matrices = self._matrices(dt)
         self._hold = None
-        self._advance(target)
+        for _ in range(steps):
+            self._advance(target, matrices)
         return np.array(self._p), np.array(self._v), np.array(self._a)
 
-    def hold(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Advance one period toward rest, without a new sample (e.g. the device was lost).
+    def hold(self, dt: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance by ``dt`` (default the filter's `dt`) toward rest, without a new sample
+        (e.g. the device was lost).
 
         The first call latches the target ``p + 3 v / omega + 3 a / omega^2`` (the linear law's
         jerk is zero there at that instant); later calls keep stepping toward it until `step`
         or `reset`. Returns the state like `step`.
         """
+        steps, matrices = self._matrices(dt)
         if self._hold is None:
             w = self.bandwidth
             self._hold = [
                 p + 3.0 * v / w + 3.0 * a / (w * w)
                 for p, v, a in zip(self._p, self._v, self._a, strict=True)
             ]
-        self._advance(self._hold)
+        for _ in range(steps):
+            self._advance(self._hold, matrices)
         return np.array(self._p), np.array(self._v), np.array(self._a)
 
-    def _advance(self, x: list[float]) -> None:
-        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._ad
-        b0, b1, b2 = self._bd
+    def _matrices(self, dt: float | None) -> tuple[int, tuple[float, tuple, tuple]]:
+        """How many equal sub-steps of at most the filter's `dt` make a step of ``dt`` [s]
+        (None: the filter's own), and (length, Ad, Bd) of one, as plain floats."""
+        if dt is None or dt == self.dt:
+            return 1, (self.dt, self._ad, self._bd)
+        dt = float(dt)
+        if not (isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be positive and finite, got {dt!r}")
+        steps = max(1, ceil(dt / self.dt - 1e-9))
+        sub = dt / steps
+        if sub == self.dt:
+            return steps, (self.dt, self._ad, self._bd)
+        cached = self._by_dt.get(sub)
+        if cached is None:
+            if len(self._by_dt) >= 256:  # a host loop's steps are few distinct lengths
+                self._by_dt.clear()
+            ad, bd = discretize(self.bandwidth, sub)
+            cached = (tuple(tuple(float(v) for v in row) for row in ad), tuple(map(float, bd)))
+            self._by_dt[sub] = cached
+        return steps, (sub, *cached)
+
+    def _advance(self, x: list[float], matrices: tuple[float, tuple, tuple] | None = None) -> None:
+        dt, ad, bd = matrices if matrices is not None else (self.dt, self._ad, self._bd)
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = ad
+        b0, b1, b2 = bd
         p_old, v_old, a_old = self._p, self._v, self._a
         pn, vn, an = [], [], []
         for p, v, a, xi in zip(p_old, v_old, a_old, x, strict=True):
             pn.append(a00 * p + a01 * v + a02 * a + b0 * xi)
             vn.append(a10 * p + a11 * v + a12 * a + b1 * xi)
             an.append(a20 * p + a21 * v + a22 * a + b2 * xi)
-        if self._bounded and not self._admissible(vn, an):
-            pn, vn, an = self._limited(p_old, v_old, a_old, an)
+        if self._bounded and not self._admissible(vn, an, dt):
+            pn, vn, an = self._limited(p_old, v_old, a_old, an, dt)
             self.limited_steps += 1
         self._p, self._v, self._a = pn, vn, an
 
-    def _admissible(self, v: list[float], a: list[float]) -> bool:
-        h = 0.5 * self.dt
+    def _admissible(self, v: list[float], a: list[float], dt: float) -> bool:
+        h = 0.5 * dt
         vv = aa = bb = 0.0
         for vi, ai in zip(v, a, strict=True):
             vv += vi * vi
@@ -421,9 +466,8 @@ class ReferenceFilter:
         return aa <= self.a_max * self.a_max and vv <= vm2 and bb <= vm2
 
     def _limited(
-        self, p: list[float], v: list[float], a: list[float], a_lin: list[float]
+        self, p: list[float], v: list[float], a: list[float], a_lin: list[float], dt: float
     ) -> tuple[list[float], list[float], list[float]]:
-        dt = self.dt
         # j = j_b + lam (j_lin - j_b) with j_b = -a/dt, i.e. a' = lam a_lin, and with
         # c = v + a dt/2: v' = c + lam a_lin dt/2, v' + a' dt/2 = c + lam a_lin dt. The ball
         # |v| <= v_max is convex and holds c, so the second bounds the first.

@@ -443,3 +443,20 @@ def test_bundled_bags_are_readable_by_rosbags_and_mcap(name, decode_every_messag
         t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]
     }
     assert counts == {topic: n for topic, n in recorded.items() if n}
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "bags").iterdir() if p.is_dir()))
+def test_bundled_references_agree_with_their_stamps(name) -> None:
+    # p_d' must be the derivative of p_d over the stamps, and p_d'' of p_d': the player
+    # interpolates p_d by stamp and feeds p_d', p_d'' forward, so a session whose values
+    # advanced on another time base than its stamps (as the Falcon sessions once did: 137 % and
+    # 102 %) drives the robot with a feed-forward of another motion. A consistent session
+    # shows only the quadrature rules' error: below 1e-6 for the position (corrected
+    # trapezoid) and 1e-2 for the velocity (trapezoid) over these bags' longest gaps (13 ms).
+    track = bags.read_reference(REPO / "bags" / name)
+    consistency = track.consistency()
+    assert consistency.position < 1e-6, consistency
+    assert consistency.velocity < 1e-2, consistency
+    if name.startswith("falcon_"):
+        # stamped on the Falcon loop's 1 ms deadline grid (a missed cycle: a longer step)
+        assert np.all(np.diff(track.t_ns) % 1_000_000 == 0)

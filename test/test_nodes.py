@@ -45,6 +45,7 @@ from microrobot_control.nodes.observer import ObserverNode
 from microrobot_control.nodes.plant_simulator import PlantSimulator
 from microrobot_control.observer import LuenbergerObserver
 from microrobot_control.plant import MicrorobotPlant, ScenarioSignals
+from microrobot_control.reference import derivative_consistency
 from microrobot_control.vessel import load_phantom
 
 REPO = Path(__file__).resolve().parents[1]
@@ -846,8 +847,16 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     p = np.array([vec3(m.points[0].transforms[0].translation) for m in references])
     v = np.array([vec3(m.points[0].velocities[0].linear) for m in references])
     a = np.array([vec3(m.points[0].accelerations[0].linear) for m in references])
-    t = np.array([stamp_ns(m) for m in references]) * 1e-9
+    t_ns = np.array([stamp_ns(m) for m in references])
+    t = t_ns * 1e-9
     assert np.all(np.diff(t) > 0)
+    # Stamped on the loop's 1 ms deadline grid; a cycle the machine did not run is a longer
+    # step, and p, v, a agree with the stamps (derivative_consistency's docstring: order 1
+    # when they do not).
+    assert np.all(np.diff(t_ns) % MS == 0)
+    assert (np.diff(t_ns) // MS - 1).sum() == node.count["missed_cycles"]
+    consistency = derivative_consistency(t_ns, p, v, a)
+    assert consistency.position < 1e-3 and consistency.velocity < 0.1, consistency
     # Bounded by the filter's limits (from the force limit), smooth, and it starts at the robot.
     assert np.linalg.norm(v, axis=1).max() <= node.filter.v_max * (1 + 1e-9)
     assert np.linalg.norm(a, axis=1).max() <= node.filter.a_max * (1 + 1e-9)

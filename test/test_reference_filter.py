@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from microrobot_control.reference import derivative_consistency
 from microrobot_control.reference_filter import (
     DEFAULT_BANDWIDTH,
     ReferenceFilter,
@@ -173,6 +174,64 @@ def test_velocity_and_acceleration_are_the_derivatives(bounds, violent):
     assert np.max(np.abs(v)) > 5e-4
     assert jerk * DT**2 / 12 < 1e-3 * np.max(np.abs(v))  # so the check above is tight
     assert (f.limited_steps > 0) == violent
+
+
+def test_a_longer_step_equals_the_periods_it_stands_for():
+    # a host loop that missed two cycles steps once by 3 dt: the same state as three periods
+    # with the same sample held (exact discretisation, no bound active)
+    x = (1e-3, -2e-3, 0.5e-3)
+    once, thrice = ReferenceFilter(initial=(0.0, 0.0, 0.0)), ReferenceFilter(initial=(0.0,) * 3)
+    for _ in range(5):
+        p1, v1, a1 = once.step(x, dt=3 * DT)
+        for _ in range(3):
+            p3, v3, a3 = thrice.step(x)
+    for mine, theirs in ((p1, p3), (v1, v3), (a1, a3)):
+        np.testing.assert_allclose(mine, theirs, rtol=1e-12, atol=1e-18)
+
+
+@pytest.mark.parametrize("violent", [False, True])
+def test_derivatives_hold_over_irregular_steps(bounds, violent):
+    # Steps as a 1 kHz host loop on a loaded machine makes them: mostly 1 ms, one in ten
+    # longer (2 to 55 ms, cycles missed). Stepped by the true elapsed time, p, v and a agree
+    # with those times up to the quadrature rules' own error (their docstring); stepped by the
+    # nominal period, as before, they disagree by about 30 %.
+    rng = np.random.default_rng(3)
+    h = np.where(rng.random(6000) < 0.1, rng.integers(2, 56, 6000), 1) * DT
+    t = np.cumsum(h)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    if violent:
+        x = rng.uniform(-5e-3, 5e-3, (8, 3))[np.minimum(t.astype(int), 7)]
+    else:
+        x = np.column_stack([np.sin(0.7 * t), np.cos(0.4 * t) - 1, 0.5 * np.sin(1.1 * t)]) * 1e-3
+    results = {}
+    for true_time in (True, False):
+        f = ReferenceFilter(v_max=bounds.v_max, a_max=bounds.a_max, initial=(0.0, 0.0, 0.0))
+        out = [f.step(row, dt=step if true_time else None) for row, step in zip(x, h, strict=True)]
+        p, v, a = (np.array([o[i] for o in out]) for i in range(3))
+        results[true_time] = derivative_consistency(t_ns, p, v, a)
+        if true_time:
+            assert np.all(np.linalg.norm(v, axis=1) <= bounds.v_max * (1 + 1e-9))
+            assert np.all(np.linalg.norm(a, axis=1) <= bounds.a_max * (1 + 1e-9))
+            assert (f.limited_steps > 0) == violent
+    good, fixed_period = results[True], results[False]
+    assert good.longest_s == pytest.approx(0.055)
+    assert fixed_period.position > 0.2 and fixed_period.velocity > 0.2
+    if violent:
+        # the bounds act for seconds at a time: within a 55 ms gap the motion is a chain of
+        # rate-limited sub-steps, which the rules over the whole gap follow less closely
+        assert good.position < 1e-2
+    else:
+        assert good.position < 1e-3 and good.velocity < 0.1
+
+
+@pytest.mark.parametrize("dt", [0.0, -1e-3, float("nan"), float("inf")])
+def test_a_step_of_no_positive_length_is_refused_and_the_state_kept(dt):
+    f = ReferenceFilter(initial=(1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="dt must be positive"):
+        f.step((1.1, 2.0, 3.0), dt=dt)
+    with pytest.raises(ValueError, match="dt must be positive"):
+        f.hold(dt=dt)
+    assert f.state[0].tolist() == [1.0, 2.0, 3.0] and not f.holding
 
 
 def test_non_finite_input_rejected_and_state_kept():

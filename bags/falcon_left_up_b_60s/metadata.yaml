@@ -4,24 +4,26 @@ rosbag2_bagfile_information:
   custom_data:
     log_time: wall-clock receive time (system clock, ns since the epoch)
     recorder: microrobot_control bag_recorder
+    recorder_cpu_s: '16.7236'
+    recorder_wall_s: '64.6055'
   duration:
-    nanoseconds: 60939202046
+    nanoseconds: 60923890020
   files:
   - duration:
-      nanoseconds: 60939202046
-    message_count: 69532
+      nanoseconds: 60923890020
+    message_count: 72375
     path: falcon_left_up_b_60s.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797193290563713794
-  message_count: 69532
+      nanoseconds_since_epoch: 1797493140831673738
+  message_count: 72375
   relative_file_paths:
   - falcon_left_up_b_60s.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797193290563713794
+    nanoseconds_since_epoch: 1797493140831673738
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 57893
+  - message_count: 60262
     topic_metadata:
       name: /reference
       offered_qos_profiles:
@@ -44,7 +46,7 @@ rosbag2_bagfile_information:
       type: trajectory_msgs/msg/MultiDOFJointTrajectory
       type_description_hash: 
         RIHS01_3a18fd095292a65cfde8833c72985a30af981f3ec44494655c6267262b443a4a
-  - message_count: 5789
+  - message_count: 6026
     topic_metadata:
       name: /falcon/pose
       offered_qos_profiles:
@@ -67,7 +69,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 5789
+  - message_count: 6026
     topic_metadata:
       name: /falcon/buttons
       offered_qos_profiles:

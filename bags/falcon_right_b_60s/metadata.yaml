@@ -4,24 +4,26 @@ rosbag2_bagfile_information:
   custom_data:
     log_time: wall-clock receive time (system clock, ns since the epoch)
     recorder: microrobot_control bag_recorder
+    recorder_cpu_s: '16.9238'
+    recorder_wall_s: '64.6862'
   duration:
-    nanoseconds: 60928954375
+    nanoseconds: 60901183778
   files:
   - duration:
-      nanoseconds: 60928954375
-    message_count: 73045
+      nanoseconds: 60901183778
+    message_count: 70076
     path: falcon_right_b_60s.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797193435430546816
-  message_count: 73045
+      nanoseconds_since_epoch: 1797493207756072697
+  message_count: 70076
   relative_file_paths:
   - falcon_right_b_60s.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797193435430546816
+    nanoseconds_since_epoch: 1797493207756072697
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 60820
+  - message_count: 58347
     topic_metadata:
       name: /reference
       offered_qos_profiles:
@@ -44,7 +46,7 @@ rosbag2_bagfile_information:
       type: trajectory_msgs/msg/MultiDOFJointTrajectory
       type_description_hash: 
         RIHS01_3a18fd095292a65cfde8833c72985a30af981f3ec44494655c6267262b443a4a
-  - message_count: 6082
+  - message_count: 5834
     topic_metadata:
       name: /falcon/pose
       offered_qos_profiles:
@@ -67,7 +69,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 6082
+  - message_count: 5834
     topic_metadata:
       name: /falcon/buttons
       offered_qos_profiles:

@@ -37,6 +37,7 @@ from sensor_msgs.msg import Joy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from .. import bags
+from ..reference import DerivativeConsistency
 from . import common
 
 #: Replayed topics (reference required, the others when the bag has them): contract name ->
@@ -55,10 +56,13 @@ class _Sample:
     data: bytes
 
 
-def load_samples(path: str, start_time_ns: int) -> tuple[list[_Sample], dict[str, int]]:
-    """Read and check the bag; return the re-stamped samples in time order and the count per
-    topic. Raises :class:`~microrobot_control.bags.BagError` (naming the bag) on bad input."""
-    bags.read_reference(path)  # checks: present, type, finite, stamps increasing
+def load_samples(
+    path: str, start_time_ns: int
+) -> tuple[list[_Sample], dict[str, int], DerivativeConsistency | None]:
+    """Read and check the bag; return the re-stamped samples in time order, the count per
+    topic and how well the reference's derivatives agree with its stamps. Raises
+    :class:`~microrobot_control.bags.BagError` (naming the bag) on bad input."""
+    track = bags.read_reference(path)  # checks: present, type, finite, stamps increasing
     raw: dict[str, bags.RawTopic] = {}
     for name in REPLAYED:
         msgtype = common.TOPIC_TYPES[name]
@@ -76,7 +80,13 @@ def load_samples(path: str, start_time_ns: int) -> tuple[list[_Sample], dict[str
             raise bags.BagError(f"{path}: {sample.topic}: a sample falls before time zero")
     order = {name: i for i, name in enumerate(REPLAYED)}
     samples.sort(key=lambda s: (s.t_ns, order[s.topic]))
-    return samples, {name: len(topic) for name, topic in raw.items()}
+    return samples, {name: len(topic) for name, topic in raw.items()}, track.consistency()
+
+
+#: Relative RMS disagreement between a bag's p_d' and the derivative of its p_d over the stamps
+#: beyond which the player warns: a consistent reference shows only the quadrature rule's error
+#: (1e-4 or less), one whose values advanced on another time base than its stamps order 1.
+CONSISTENCY_WARNING = 0.01
 
 
 class BagPlayer(Node):
@@ -141,10 +151,16 @@ class BagPlayer(Node):
             raise common.NodeConfigError("parameter bag is required (-p bag:=DIRECTORY)")
         self.lookahead_ns = round(lookahead * 1e9)
         try:
-            self.samples, self.counts = load_samples(bag, round(start_time * 1e9))
+            self.samples, self.counts, consistency = load_samples(bag, round(start_time * 1e9))
         except bags.BagError as exc:
             raise common.NodeConfigError(str(exc)) from None
         self.bag = bag
+        if consistency is not None and consistency.position > CONSISTENCY_WARNING:
+            self.get_logger().warning(
+                f"{bag}: the reference velocity disagrees with the derivative of its position "
+                f"over the stamps by {consistency.position:.0%} (RMS): the replayed p_d and its "
+                "feed-forward p_d', p_d'' do not describe the same motion"
+            )
 
         self.pubs = {
             name: common.make_publisher(self, REPLAYED[name][0], name, REPLAYED[name][1])

@@ -7,7 +7,13 @@ scale, offset, clutch button to re-index, dead-band) and smoothed by the third-o
 filter (:class:`~microrobot_control.reference_filter.ReferenceFilter`), whose velocity and
 acceleration bounds follow from the force limit. Publishes ``reference`` (p_d, p_d', p_d''),
 ``falcon/pose`` (grip, frame ``falcon``), ``falcon/buttons`` and ``diagnostics`` (achieved
-rate, homing, device state, haptic force).
+rate, missed cycles, homing, device state, haptic force).
+
+Time base: the loop's cycles lie on a grid of absolute deadlines (1 ms apart at 1 kHz,
+:class:`~microrobot_control.loop_clock.DeadlineGrid`); each sample is stamped with its
+cycle's deadline, and the filter advances by the time since the last cycle that ran. A cycle
+the machine did not run (a stall) makes the next step longer, so p_d, p_d' and p_d'' always
+agree with the stamps they carry.
 
 The force on the grip is the haptic guidance (:class:`~microrobot_control.haptics.HapticGuidance`:
 a spring toward the centerline as the desired point nears the wall, and a cue of the robot's
@@ -46,6 +52,7 @@ from ..errors import MicrorobotError
 from ..falcon import EmulatedFalcon, FalconDevice, FalconError, HomingState
 from ..haptics import HapticGuidance, HapticSettings
 from ..joystick import CENTER_BUTTON, WorkspaceMapping
+from ..loop_clock import Cycle, DeadlineGrid
 from ..reference_filter import ReferenceFilter, bounds_from_force_limit
 from ..synthetic_operator import SyntheticOperator
 from ..vessel import load_phantom
@@ -378,21 +385,29 @@ class FalconJoystick(Node):
         self.engaged = False
         self.last_buttons = 0
         self._ref_msg: MultiDOFJointTrajectory | None = None
-        self.count = {"cycles": 0, "lost": 0, "reconnects": 0, "held": 0, "overruns": 0}
+        self.count = {
+            "cycles": 0,
+            "lost": 0,
+            "reconnects": 0,
+            "held": 0,
+            "overruns": 0,  # cycles that ran after one or more were missed
+            "missed_cycles": 0,  # deadlines that passed without a cycle (a longer step)
+        }
         self.rate_window = (time.monotonic(), 0)
         self.ready = False
+        self.grid: DeadlineGrid | None = None  # the loop's time base, once streaming
         # The host loop runs in a thread of its own on absolute deadlines, as a USB driver's
         # loop would: an rclpy wall timer at 1 ms reached about 920 Hz here. The executor keeps
         # the subscriptions and the diagnostics timer.
         self.stop_loop = threading.Event()
         self.loop = threading.Thread(target=self.run_loop, name="falcon_loop", daemon=True)
-        self.loop.start()
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"falcon joystick ready: {self.device_kind}, {self.rate_hz:g} Hz, scale "
             f"{self.mapping.scale:.4g}, filter {bandwidth_hz:g} Hz, |v| <= "
             f"{self.filter.v_max * 1e3:.3g} mm/s, |a| <= {self.filter.a_max * 1e3:.3g} mm/s^2"
         )
+        self.loop.start()  # last: the loop's first cycles must not wait for the constructor
 
     # -- the device ------------------------------------------------------------------------------
     def _new_device(self) -> FalconDevice:
@@ -467,39 +482,50 @@ class FalconJoystick(Node):
 
     # -- the loop --------------------------------------------------------------------------------
     def run_loop(self) -> None:
-        period = 1.0 / self.rate_hz
-        deadline = time.monotonic()
+        """Cycles on absolute deadlines (:class:`~microrobot_control.loop_clock.DeadlineGrid`):
+        each sample is stamped with its cycle's deadline and the filter advances by the time
+        since the last cycle that ran, so a stall is one longer step, never a burst."""
         while not self.stop_loop.is_set() and not self.done:
+            now = time.monotonic()
             try:
-                self.tick()
+                if self.grid is None:
+                    self.wait_for_graph(now)
+                else:
+                    self.tick(self.grid.take(now), now)
             except Exception as exc:  # noqa: BLE001 - the loop must not die silently
                 self.get_logger().error(f"falcon loop stopped: {exc}")
                 self.exit_status = 1
                 self.done = True
                 return
-            deadline += period
-            wait = deadline - time.monotonic()
+            wait = 1.0 / self.rate_hz if self.grid is None else self.grid.wait_s(time.monotonic())
             if wait > 0.0:
                 time.sleep(wait)
-            elif wait < -20 * period:  # far behind (a stall): restart the schedule, no burst
-                self.count["overruns"] += 1
-                deadline = time.monotonic()
 
-    def tick(self) -> None:
-        now = time.monotonic()
-        if not self.ready:
-            if self.ref_pub.get_subscription_count() < self.min_subscribers:
-                return
-            if self.wait_for_plant and not self.plant_seen:
-                return
-            self.ready = True
-            self.started_wall = now
-            self.get_logger().info("streaming")
-            self.connect()
+    def wait_for_graph(self, now: float) -> None:
+        """Before streaming: start once the subscribers (and the plant) are there."""
+        if self.ref_pub.get_subscription_count() < self.min_subscribers:
+            return
+        if self.wait_for_plant and not self.plant_seen:
+            return
+        self.ready = True
+        # read again: the thread may have waited for the interpreter since ``now``
+        self.started_wall = time.monotonic()
+        self.grid = DeadlineGrid(
+            1.0 / self.rate_hz,
+            origin_s=self.started_wall,
+            stamp_origin_ns=self.get_clock().now().nanoseconds,
+        )
+        self.get_logger().info("streaming")
+        self.connect()
+
+    def tick(self, cycle: Cycle, now: float) -> None:
         elapsed = now - self.started_wall
         if self.duration > 0.0 and elapsed >= self.duration:
             self.done = True
             return
+        if cycle.missed:
+            self.count["overruns"] += 1
+            self.count["missed_cycles"] += cycle.missed
         if (
             self.device_kind == "emulated"
             and self.unplug_at > 0.0
@@ -508,17 +534,17 @@ class FalconJoystick(Node):
         ):
             self.unplugged_until = now + self.unplug_for
             self.lose("emulated device unplugged")
-        stamp = self.get_clock().now().nanoseconds
+        stamp, dt = cycle.stamp_ns, cycle.elapsed_s
         if self.device is None:
             if now >= self.next_retry:
                 self.connect()
-            self.hold(stamp)
+            self.hold(stamp, dt)
             return
         try:
             state = self.device.cycle(self.force)
         except FalconError as exc:
             self.lose(str(exc))
-            self.hold(stamp)
+            self.hold(stamp, dt)
             return
         self.count["cycles"] += 1
         grip = np.asarray(state.position, dtype=float)
@@ -527,7 +553,7 @@ class FalconJoystick(Node):
         self.last_buttons = state.buttons
         if not state.is_homed or not np.all(np.isfinite(grip)):
             self.force = np.zeros(3)
-            self.hold(stamp)
+            self.hold(stamp, dt)
             return
         if not self.engaged:
             self.engaged = True
@@ -535,21 +561,21 @@ class FalconJoystick(Node):
             if self.index_on_start:
                 self.mapping.index(grip, self.start_position)
         target = self.mapping.update(grip, state.buttons)
-        p, v, a = self.filter.step(target)
+        p, v, a = self.filter.step(target, dt)
         self.publish_reference(stamp, p, v, a)
-        self.force = self.grip_force(p, target, grip, now)
+        self.force = self.grip_force(p, target, grip, now, dt)
 
-    def hold(self, stamp: int) -> None:
+    def hold(self, stamp: int, dt: float) -> None:
         """No usable grip: the filter brings the reference to rest where it is heading."""
-        p, v, a = self.filter.hold()
+        p, v, a = self.filter.hold(dt)
         self.count["held"] += 1
         self.last_grip = None
         self.publish_reference(stamp, p, v, a)
 
-    def grip_force(self, p_d, target, grip, now: float) -> np.ndarray:
+    def grip_force(self, p_d, target, grip, now: float, dt: float) -> np.ndarray:
         velocity = None
         if self.last_grip is not None:
-            velocity = (grip - self.last_grip) * self.rate_hz
+            velocity = (grip - self.last_grip) / dt
         self.last_grip = grip
         force = np.zeros(3)
         if self.haptics_on:
@@ -559,7 +585,7 @@ class FalconJoystick(Node):
                 and now - self.robot_estimate[0] <= self.estimate_timeout
             ):
                 robot = self.robot_estimate[1]
-            force = self.guidance.force(p_d, velocity, robot, p_guide=target)
+            force = self.guidance.force(p_d, velocity, robot, p_guide=target, dt=dt)
         if self.external_force is not None and now - self.external_force[0] <= self.force_timeout:
             force = force + self.external_force[1]
         norm = float(np.linalg.norm(force))
