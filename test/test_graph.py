@@ -56,8 +56,10 @@ def run_graph(*args: str | Path, timeout: float = 600) -> subprocess.CompletedPr
 
 @pytest.fixture(scope="module")
 def foreign_bag(tmp_path_factory) -> Path:
+    # 3.005 s: the last sample (3.004 s) is not on a /clock tick (every 10 ms of sim time),
+    # so the session only ends if the waiting plant gets the clock past it
     path = tmp_path_factory.mktemp("bags") / "foreign_3s"
-    t_ns, p, v, a = synthetic_reference(duration_s=3.0, rate_hz=1000.0, seed=11)
+    t_ns, p, v, a = synthetic_reference(duration_s=3.005, rate_hz=1000.0, seed=11)
     write_reference_bag(path, t_ns, p, v, a)
     return path
 

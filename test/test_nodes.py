@@ -671,6 +671,25 @@ def test_plant_lockstep_steps_and_retries(graph: Graph, scenario) -> None:
     assert graph.spin_until(lambda: stamped(truths, 2 * MS))
 
 
+def test_plant_lockstep_republishes_the_clock_with_a_waiting_step(graph: Graph) -> None:
+    # /clock every 10 ms of sim time; the graph stops answering at step 3 (as it does after a
+    # bag's last reference sample): the clock must still reach 3 ms, with the step published
+    # again, or a player waiting for the clock to pass its last sample never ends
+    clocks = graph.inbox(Clock, common.CLOCK, common.CLOCK_QOS)
+    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION)
+    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    graph.add(plant_node(graph, Parameter("clock_period", Parameter.Type.DOUBLE, 0.01)))
+    graph.matched(applied)
+    for k in range(3):
+        assert graph.spin_until(lambda k=k: stamped(measurements, k * MS))
+        applied.publish(vector_msg(k * MS, np.zeros(3)))
+    assert graph.spin_until(
+        lambda: any(common.stamp_to_ns(c.clock) == 3 * MS for c in clocks)
+        and len(stamped(measurements, 3 * MS)) >= 2  # published again, with the clock
+    )
+    assert {common.stamp_to_ns(c.clock) for c in clocks} <= {0, 3 * MS}
+
+
 def test_plant_realtime_world_keeps_wall_time_and_answers_count(
     graph: Graph, tmp_path: Path
 ) -> None:

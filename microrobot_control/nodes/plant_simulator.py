@@ -7,8 +7,8 @@ and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
   simulated time, 10 ms by default) and the measurement of step k,
   wait for the applied gradient stamped t_k, advance the plant one period with it, repeat. A
   step that gets no answer within ``retry_period`` (wall time) is published again (the other
-  nodes answer a repeated stamp idempotently), which also covers the start-up, while discovery
-  completes. This node is the clock: it runs on wall time itself (``use_sim_time`` false).
+  nodes answer a repeated stamp idempotently), with ``/clock`` at that step, which also covers
+  the start-up, while discovery completes. This node is the clock: it runs on wall time itself (``use_sim_time`` false).
 * **real time** (``mode: realtime``): a thread on absolute wall-clock deadlines advances the
   plant one period per step with the latest applied gradient (zero when it is older than
   ``gradient_timeout``) and publishes the measurement stamped with the step's wall-clock time.
@@ -255,10 +255,14 @@ class PlantSimulator(Node):
         return self.w[i], self.noise[i]
 
     # -- publishing --------------------------------------------------------------------------------
-    def publish_step(self, stamp_ns: int) -> None:
+    def publish_step(self, stamp_ns: int, *, clock: bool = False) -> None:
+        """Publish the measurement and ground truth of the current step; in lock-step also
+        ``/clock`` every ``clock_period``, and always when ``clock``."""
         _, noise = self._signals()
         stamp = common.ns_to_stamp(stamp_ns)
-        if self.clock_pub is not None and (self.k % self.clock_every == 0 or not self.started):
+        if self.clock_pub is not None and (
+            clock or self.k % self.clock_every == 0 or not self.started
+        ):
             self.clock_pub.publish(Clock(clock=stamp))
         p = self.plant.state[:, 0]
         v = self.plant.state[:, 1]
@@ -305,7 +309,10 @@ class PlantSimulator(Node):
         if self.done:
             return
         if now - self.last_publish_wall > self.retry_period:
-            self.publish_step(self.k * self.dt_ns)
+            # With the step, the clock: a graph that waits (for a reference that has ended,
+            # say) must see the time it waits at. Between clock_period ticks the clock would
+            # stay behind, and a bag player waiting for it to pass its last sample never ends.
+            self.publish_step(self.k * self.dt_ns, clock=True)
 
     def on_applied(self, msg: Vector3Stamped) -> None:
         stamp = common.stamp_to_ns(msg.header.stamp)
