@@ -8,7 +8,8 @@ and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
   wait for the applied gradient stamped t_k, advance the plant one period with it, repeat. A
   step that gets no answer within ``retry_period`` (wall time) is published again (the other
   nodes answer a repeated stamp idempotently), with ``/clock`` at that step, which also covers
-  the start-up, while discovery completes. This node is the clock: it runs on wall time itself (``use_sim_time`` false).
+  the start-up, while discovery completes. This node is the clock: it runs on wall time itself
+  (``use_sim_time`` false).
 * **real time** (``mode: realtime``): a thread on absolute wall-clock deadlines advances the
   plant one period per step with the latest applied gradient (zero when it is older than
   ``gradient_timeout``) and publishes the measurement stamped with the step's wall-clock time.
