@@ -684,8 +684,10 @@ def test_plant_lockstep_republishes_the_clock_with_a_waiting_step(graph: Graph) 
         assert graph.spin_until(lambda k=k: stamped(measurements, k * MS))
         applied.publish(vector_msg(k * MS, np.zeros(3)))
     assert graph.spin_until(
-        lambda: any(common.stamp_to_ns(c.clock) == 3 * MS for c in clocks)
-        and len(stamped(measurements, 3 * MS)) >= 2  # published again, with the clock
+        lambda: (
+            any(common.stamp_to_ns(c.clock) == 3 * MS for c in clocks)
+            and len(stamped(measurements, 3 * MS)) >= 2
+        )  # published again, with the clock
     )
     assert {common.stamp_to_ns(c.clock) for c in clocks} <= {0, 3 * MS}
 
