@@ -258,7 +258,12 @@ class DerivativeConsistency:
 
 
 def derivative_consistency(
-    t_ns: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray
+    t_ns: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    a: np.ndarray,
+    *,
+    max_interval_s: float | None = None,
 ) -> DerivativeConsistency:
     """Compare the derivative of position over the stamps with the velocity, and of velocity
     with the acceleration.
@@ -275,21 +280,31 @@ def derivative_consistency(
         Stamps [ns], increasing.
     p, v, a : array_like, shape (n, k)
         Position [m], velocity [m/s], acceleration [m/s^2].
+    max_interval_s : float, keyword-only, optional
+        Compare only the intervals up to this long [s]: the quadrature rules' own error grows
+        with the square of the interval, so a stall of a host loop dominates an RMS otherwise.
 
     Raises
     ------
     ValueError
-        Fewer than two samples, shapes that differ, or stamps that do not increase.
+        Fewer than two samples, shapes that differ or not (n, k), stamps that do not increase,
+        or no interval short enough.
     """
     t = np.asarray(t_ns, dtype=np.int64)
     p, v, a = (np.asarray(x, dtype=float) for x in (p, v, a))
-    if len(t) < 2 or not (p.shape == v.shape == a.shape and len(p) == len(t)):
-        raise ValueError("need two or more samples, with p, v and a of the same shape as t")
+    if len(t) < 2 or p.ndim != 2 or not (p.shape == v.shape == a.shape and len(p) == len(t)):
+        raise ValueError("need two or more samples: t (n,), and p, v, a all (n, k)")
     h = (np.diff(t) * 1e-9)[:, None]
     if np.any(h <= 0.0):
         raise ValueError("stamps must increase")
     mean_v = (v[1:] + v[:-1]) / 2 + h * (a[:-1] - a[1:]) / 12
     mean_a = (a[1:] + a[:-1]) / 2
+    dp, dv = np.diff(p, axis=0) / h, np.diff(v, axis=0) / h
+    if max_interval_s is not None:
+        short = h[:, 0] <= max_interval_s
+        if not short.any():
+            raise ValueError(f"no interval is {max_interval_s:g} s or shorter")
+        h, mean_v, mean_a, dp, dv = h[short], mean_v[short], mean_a[short], dp[short], dv[short]
 
     def relative(error: np.ndarray, scale: np.ndarray) -> float:
         norm = float(np.sqrt(np.mean(scale**2)))
@@ -299,8 +314,8 @@ def derivative_consistency(
         return rms / norm
 
     return DerivativeConsistency(
-        position=relative(np.diff(p, axis=0) / h - mean_v, v),
-        velocity=relative(np.diff(v, axis=0) / h - mean_a, a),
+        position=relative(dp - mean_v, v),
+        velocity=relative(dv - mean_a, a),
         intervals=len(h),
         longest_s=float(h.max()),
     )

@@ -72,6 +72,9 @@ DEFAULT_BANDWIDTH = 2.0 * pi * 1.5  # [rad/s] omega, the triple pole
 DEFAULT_DT = 1e-3  # [s] the Falcon loop's period
 DEFAULT_DISTURBANCE = 10.0  # [m/s^2] the paper's disturbance bound per axis (amplitude + D)
 DEFAULT_FRACTION = 0.5  # share of the acceleration headroom given to the feed-forward
+#: Sub-steps of one `ReferenceFilter.step` at most (10 s at 1 kHz, some 36 ms of CPU): a longer
+#: gap is taken in fewer, longer sub-steps; by then the filter has long settled on the sample.
+MAX_SUBSTEPS = 10_000
 
 
 def discretize(bandwidth: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -379,7 +382,7 @@ class ReferenceFilter:
             with `x` held: the same as one exact step while no bound acts (the linear core is
             exact for any length), and the bounds keep their invariance argument, which holds
             for steps of at most `dt` (one long constant-jerk step could leave the velocity
-            ball by ``a dt / 2``).
+            ball by ``a dt / 2``). Beyond `MAX_SUBSTEPS` periods the sub-steps get longer.
 
         Returns
         -------
@@ -426,9 +429,9 @@ class ReferenceFilter:
         dt = float(dt)
         if not (isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be positive and finite, got {dt!r}")
-        steps = max(1, ceil(dt / self.dt - 1e-9))
+        steps = min(max(1, ceil(dt / self.dt - 1e-9)), MAX_SUBSTEPS)
         sub = dt / steps
-        if sub == self.dt:
+        if abs(sub - self.dt) <= 1e-9 * self.dt:  # whole periods, up to rounding
             return steps, (self.dt, self._ad, self._bd)
         cached = self._by_dt.get(sub)
         if cached is None:

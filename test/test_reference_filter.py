@@ -176,17 +176,18 @@ def test_velocity_and_acceleration_are_the_derivatives(bounds, violent):
     assert (f.limited_steps > 0) == violent
 
 
-def test_a_longer_step_equals_the_periods_it_stands_for():
-    # a host loop that missed two cycles steps once by 3 dt: the same state as three periods
-    # with the same sample held (exact discretisation, no bound active)
-    x = (1e-3, -2e-3, 0.5e-3)
-    once, thrice = ReferenceFilter(initial=(0.0, 0.0, 0.0)), ReferenceFilter(initial=(0.0,) * 3)
+@pytest.mark.parametrize("h", [3 * DT, 3.5 * DT, 0.4 * DT, 57.3 * DT])
+def test_a_step_of_any_length_is_the_exact_step_of_that_length(h):
+    # while no bound acts, a step of h (in sub-steps of at most dt: 3 x 1 ms, 4 x 0.875 ms,
+    # 1 x 0.4 ms, 58 x 0.988 ms) is the exact zero-order-hold step of h, from discretize itself
+    x = np.array([1e-3, -2e-3, 0.5e-3])
+    f = ReferenceFilter(initial=(0.0, 0.0, 0.0))
+    ad, bd = discretize(DEFAULT_BANDWIDTH, h)
+    state = np.zeros((3, 3))  # rows p, v, a; columns the axes
     for _ in range(5):
-        p1, v1, a1 = once.step(x, dt=3 * DT)
-        for _ in range(3):
-            p3, v3, a3 = thrice.step(x)
-    for mine, theirs in ((p1, p3), (v1, v3), (a1, a3)):
-        np.testing.assert_allclose(mine, theirs, rtol=1e-12, atol=1e-18)
+        p, v, a = f.step(x, dt=h)
+        state = ad @ state + np.outer(bd, x)
+    np.testing.assert_allclose(np.array([p, v, a]), state, rtol=1e-9, atol=1e-18)
 
 
 @pytest.mark.parametrize("violent", [False, True])

@@ -24,6 +24,7 @@ parameter: one line on stderr, exit status 2, nothing published.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -156,10 +157,15 @@ class BagPlayer(Node):
             raise common.NodeConfigError(str(exc)) from None
         self.bag = bag
         if consistency is not None and consistency.position > CONSISTENCY_WARNING:
+            by = (
+                f"by {consistency.position:.0%} (RMS)"
+                if math.isfinite(consistency.position)
+                else "(it is zero while the position moves)"
+            )
             self.get_logger().warning(
                 f"{bag}: the reference velocity disagrees with the derivative of its position "
-                f"over the stamps by {consistency.position:.0%} (RMS): the replayed p_d and its "
-                "feed-forward p_d', p_d'' do not describe the same motion"
+                f"over the stamps {by}: the replayed p_d and its feed-forward p_d', p_d'' do not "
+                "describe the same motion"
             )
 
         self.pubs = {

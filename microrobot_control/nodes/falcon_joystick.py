@@ -13,7 +13,9 @@ Time base: the loop's cycles lie on a grid of absolute deadlines (1 ms apart at 
 :class:`~microrobot_control.loop_clock.DeadlineGrid`); each sample is stamped with its
 cycle's deadline, and the filter advances by the time since the last cycle that ran. A cycle
 the machine did not run (a stall) makes the next step longer, so p_d, p_d' and p_d'' always
-agree with the stamps they carry.
+agree with the stamps they carry. The grid keeps the ROS clock's value at its origin and then
+advances on the steady clock, as the real-time plant does: over a long session the stamps can
+drift from the system clock by whatever NTP slews it meanwhile (parts per million).
 
 The force on the grip is the haptic guidance (:class:`~microrobot_control.haptics.HapticGuidance`:
 a spring toward the centerline as the desired point nears the wall, and a cue of the robot's
@@ -556,8 +558,9 @@ class FalconJoystick(Node):
             self.hold(stamp, dt)
             return
         if not self.engaged:
+            # The filter goes on from its own state (at rest at the start; after a loss,
+            # wherever its hold has brought it): no jump in p_d' or p_d'' on re-engaging.
             self.engaged = True
-            self.filter.reset(self.filter.state[0])  # from where the reference was, at rest
             if self.index_on_start:
                 self.mapping.index(grip, self.start_position)
         target = self.mapping.update(grip, state.buttons)
@@ -651,7 +654,8 @@ class FalconJoystick(Node):
         now = time.monotonic()
         rate = (self.count["cycles"] - k0) / max(now - t0, 1e-9)
         self.rate_window = (now, self.count["cycles"])
-        homing = self.device.homing.value if self.device is not None else "no device"
+        device = self.device  # once: the loop thread may drop it meanwhile
+        homing = device.homing.value if device is not None else "no device"
         values = dict(
             self.count,
             rate_hz=round(rate, 1),
@@ -665,7 +669,7 @@ class FalconJoystick(Node):
             level, message = common.OK, "waiting for the graph"
         elif self.fault:
             level, message = common.ERROR, f"device lost: {self.fault}"
-        elif self.device is not None and self.device.homing is not HomingState.HOMED:
+        elif device is not None and device.homing is not HomingState.HOMED:
             level, message = common.WARN, "homing: move the grip through its range"
         elif rate < 0.9 * self.rate_hz:
             level, message = common.WARN, f"loop at {rate:.0f} Hz of {self.rate_hz:g}"
