@@ -69,7 +69,8 @@ class BagError(MicrorobotError):
     """A bag is missing, is not a rosbag2 bag, or does not hold what is asked of it."""
 
 
-def _typestore():
+def typestore():
+    """The ROS 2 Jazzy message types, as rosbags knows them."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -159,7 +160,7 @@ class RawBagWriter:
         custom_data: Mapping[str, str] | None = None,
     ) -> None:
         self.path = Path(path)
-        self._typestore = _typestore()
+        self._typestore = typestore()
         self._writer: Writer | None = _open_writer(self.path, storage, compress=compress)
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(str(key), str(value))
@@ -313,7 +314,7 @@ def write_reference_bag(
     """
     path = Path(path)
     t, p, v, a = _as_track(t_ns, p, v, a, str(path))
-    store = _typestore()
+    store = typestore()
     msgs = store.types
     Header = msgs["std_msgs/msg/Header"]
     Time = msgs["builtin_interfaces/msg/Time"]

@@ -30,8 +30,8 @@ class StampJoin:
         The names of the inputs a step needs (e.g. ``("command", "position")``).
     capacity : int, keyword-only
         Stamps held at most; beyond it the oldest incomplete stamp is dropped and counted in
-        `dropped` (an input whose partner never came, such as a measurement the plant sent
-        again after its command had been answered).
+        `dropped` (an input whose partner never came: a measurement whose command the
+        controller never sent, or a command of a step the plant never published).
 
     Examples
     --------

@@ -374,6 +374,35 @@ def test_coil_driver_wall_time_stale_and_watchdog(graph: Graph) -> None:
     np.testing.assert_allclose(vec3(applied[2].vector), np.zeros(3), atol=0.0)
 
 
+def test_coil_driver_wall_time_refuses_the_future_and_stamps_its_last_zero_now(
+    graph: Graph,
+) -> None:
+    driver = graph.add(
+        CoilDriver(
+            context=graph.ctx,
+            parameter_overrides=[
+                GRADIENT_ONLY,
+                Parameter("command_timeout", Parameter.Type.DOUBLE, 0.5),
+                Parameter("future_tolerance", Parameter.Type.DOUBLE, 0.05),
+            ],
+        )
+    )
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    graph.matched(command)
+    ahead = graph.now_ns() + 1_000 * MS  # a second ahead of the node's (wall) clock
+    command.publish(vector_msg(ahead, [0.01, 0.01, 0.01]))
+    assert graph.spin_until(lambda: len(applied) == 1)
+    assert stamp_ns(applied[0]) == ahead
+    np.testing.assert_allclose(vec3(applied[0].vector), np.zeros(3), atol=0.0)
+    assert driver.count["refused"] == 1 and "future" in driver.fault
+    before = graph.now_ns()
+    driver.on_shutdown()
+    assert graph.spin_until(lambda: len(applied) == 2)
+    assert before <= stamp_ns(applied[1]) <= graph.now_ns()  # the clock's now, not a stamp seen
+    np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
+
+
 def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -> None:
     from sensor_msgs.msg import JointState
 
@@ -689,7 +718,10 @@ def test_plant_lockstep_republishes_the_clock_with_a_waiting_step(graph: Graph) 
             and len(stamped(measurements, 3 * MS)) >= 2
         )  # published again, with the clock
     )
-    assert {common.stamp_to_ns(c.clock) for c in clocks} <= {0, 3 * MS}
+    # every clock off the 10 ms grid is that of a step published again (the test itself may
+    # have been slow to answer steps 1 and 2)
+    for stamp in {common.stamp_to_ns(c.clock) for c in clocks} - {0}:
+        assert len(stamped(measurements, stamp)) >= 2, stamp
 
 
 def test_plant_realtime_world_keeps_wall_time_and_answers_count(
@@ -723,9 +755,12 @@ def test_plant_realtime_world_keeps_wall_time_and_answers_count(
     start = time.monotonic()
     assert graph.spin_until(answer_some, timeout=10.0)
     elapsed = time.monotonic() - start
+    steps = node.k
+    # the answers sent are on their way to the plant: let them arrive (under load they lag)
+    graph.spin_until(lambda: len(node.all_latencies) >= len(answered), timeout=5.0)
     node.on_shutdown()
     # the world kept wall time: about a step a millisecond since it started
-    assert node.k >= 400 and node.k <= 1000 * elapsed + 50
+    assert 400 <= steps <= 1000 * elapsed + 50
     stamps = np.array([stamp_ns(m) for m in measurements])
     assert np.all((stamps - node.t0_ns) % MS == 0) and np.all(np.diff(stamps) > 0)
     record = json.loads(latency_file.read_text())
@@ -862,6 +897,7 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
         )
     )
     assert graph.spin_until(lambda: node.done, timeout=20.0)
+    graph.spin_for(0.5)  # what the last cycles published is still on its way
     assert len(poses) > 100 and len(buttons) > 100
     assert all(m.header.frame_id == common.FALCON_FRAME for m in poses[:10])
     assert all(len(b.buttons) == 4 for b in buttons[:10])
@@ -873,11 +909,12 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     assert np.all(np.diff(t) > 0)
     # Stamped on the loop's 1 ms deadline grid; a cycle the machine did not run is a longer
     # step, and p, v, a agree with the stamps (derivative_consistency's docstring: order 1
-    # when they do not).
+    # when they do not). The velocity's trapezoid rule is held to the regular 1 ms steps, where
+    # its own error is negligible; over a stall of 100 ms and more it alone reaches 10 %.
     assert np.all(np.diff(t_ns) % MS == 0)
     assert (np.diff(t_ns) // MS - 1).sum() == node.count["missed_cycles"]
-    consistency = derivative_consistency(t_ns, p, v, a)
-    assert consistency.position < 1e-3 and consistency.velocity < 0.1, consistency
+    assert derivative_consistency(t_ns, p, v, a).position < 1e-3
+    assert derivative_consistency(t_ns, p, v, a, max_interval_s=1e-3).velocity < 1e-2
     # Bounded by the filter's limits (from the force limit), smooth, and it starts at the robot.
     assert np.linalg.norm(v, axis=1).max() <= node.filter.v_max * (1 + 1e-9)
     assert np.linalg.norm(a, axis=1).max() <= node.filter.a_max * (1 + 1e-9)

@@ -163,9 +163,9 @@ def test_colcon_build_installs_ros_layout(tmp_path: Path, monkeypatch: pytest.Mo
 
 
 def _canonical(name: str) -> str:
-    import re
+    from packaging.utils import canonicalize_name
 
-    return re.sub(r"[-_.]+", "-", name).lower()
+    return canonicalize_name(name)
 
 
 def _constraints() -> dict[str, str]:

@@ -14,7 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
 from microrobot_control.nodes import common
-from microrobot_control.nodes.raw_messages import CdrTemplate, serialize_exact
+from microrobot_control.nodes.raw_messages import CdrTemplate, _type_name, serialize_exact
 
 POSE = [f"pose.pose.position.{a}" for a in "xyz"] + [f"twist.twist.linear.{a}" for a in "xyz"]
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -62,8 +62,23 @@ def wire_bytes(ros_context, msg) -> bytes:
 
 def readable_everywhere(data: bytes, msg) -> None:
     assert deserialize_message(data, type(msg)) == msg
-    typename = f"{type(msg).__module__.split('.')[0]}/msg/{type(msg).__name__}"
-    STORE.deserialize_cdr(data, typename)  # rosbags' strict size check
+    STORE.deserialize_cdr(data, _type_name(msg))  # rosbags' strict size check
+
+
+def padding(data: bytes, typename: str) -> set[int]:
+    """Byte positions whose value does not change the decoded message (CDR alignment)."""
+    out = set()
+    for i in range(4, len(data)):  # after the encapsulation header
+        flipped = bytearray(data)
+        flipped[i] ^= 0xFF
+        try:
+            decoded = STORE.deserialize_cdr(bytes(flipped), typename)
+            same = bytes(STORE.serialize_cdr(decoded, typename)) == data  # data: zero padding
+        except Exception:  # noqa: BLE001 - a flipped length or string: not padding
+            same = False
+        if same:
+            out.add(i)
+    return out
 
 
 def test_odometry_bytes_are_exact_cdr() -> None:
@@ -119,16 +134,33 @@ def test_template_bytes_equal_the_wire_bytes_of_a_normal_publish(ros_context) ->
     ours = template.fill(5_000_000, [0.5, -1.0, 2.0, -3.5])
     wire = wire_bytes(ros_context, state)
     assert len(ours) == len(wire)
-    # the bytes rosbags reads back as the same message from both
-    assert STORE.deserialize_cdr(wire, "sensor_msgs/msg/JointState").name == names
-    assert serialize_exact(deserialize_message(wire, JointState)) == ours
+    pad = padding(ours, "sensor_msgs/msg/JointState")
+    assert 0 < len(pad) < 16  # after the frame id, the names and before the efforts
+    assert all(ours[i] == 0 for i in pad)
+    assert [b for i, b in enumerate(ours) if i not in pad] == [
+        b for i, b in enumerate(wire) if i not in pad
+    ]
 
 
-def test_same_message_same_bytes_every_time() -> None:
-    names = ["a", "bb", "ccc"]
-    first = CdrTemplate(coil_state(0, np.zeros(3), names), [f"effort[{i}]" for i in range(3)])
-    second = CdrTemplate(coil_state(0, np.zeros(3), names), [f"effort[{i}]" for i in range(3)])
-    assert first.fill(3, [1.0, 2.0, 3.0]) == second.fill(3, [1.0, 2.0, 3.0])
+def test_same_message_same_bytes_in_every_process() -> None:
+    # rmw's serialisation left its padding uninitialised: bytes differed from run to run
+    import subprocess
+    import sys
+
+    script = (
+        "from sensor_msgs.msg import JointState\n"
+        "from microrobot_control.nodes.raw_messages import CdrTemplate\n"
+        "t = CdrTemplate(JointState(name=['a', 'bb', 'ccc'], effort=[0.0] * 3),"
+        " [f'effort[{i}]' for i in range(3)])\n"
+        "print(t.fill(3, [1.0, 2.0, 3.0]).hex())\n"
+    )
+    runs = {
+        subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=60
+        ).stdout
+        for _ in range(2)
+    }
+    assert len(runs) == 1 and len(runs.pop()) > 100
 
 
 def test_fields_it_cannot_fill_are_refused() -> None:

@@ -16,16 +16,17 @@ joined with the measurement stamped k (:class:`~microrobot_control.stamps.StampJ
 says the plant really published that step and, with the coil model, where to allocate; a
 command waits for it, whatever order the two arrive in. Each step is worked out once: a step
 the plant publishes again is answered with the same gradient and currents, without allocating
-or heating the coils again (:class:`~microrobot_control.stamps.StepAnswers`). Nothing here
-reads the node's clock: it comes from a ``/clock`` subscription, which under load lags (the
-"command from the future" check against it once zeroed one step's gradient of a loaded run).
+or heating the coils again (:class:`~microrobot_control.stamps.StepAnswers`). No decision
+here reads the node's clock (only the diagnostics timer runs on it): it comes from a ``/clock``
+subscription, which under load lags (the "command from the future" check against it once
+zeroed one step's gradient of a loaded run).
 
 **Wall time**: a command that is non-finite, stale or from the future (against the node's
 clock) is refused and zero gradient (zero current) is applied; a watchdog applies zero when
 commands stop. In both modes a non-finite command is refused, and on shutdown zero is published
-before the process exits (in lock-step stamped 1 ns after the last step answered, so that it is
-never taken for a step's answer). Diagnostics warn while a coil derates and report an error at
-its maximum temperature.
+before the process exits (in lock-step stamped 1 ns after the last step answered, or 1 ns if
+none was, so that it is never taken for a step's answer). Diagnostics warn while a coil
+derates and report an error at its maximum temperature.
 """
 
 from __future__ import annotations
@@ -79,8 +80,8 @@ class CoilDriver(Node):
             self,
             "command_timeout",
             0.02,
-            "a command older than this [s], or none for this long on wall time, gives zero "
-            "gradient",
+            "wall time: a command older than this [s], or none for this long, gives zero "
+            "gradient (lock-step decides by stamps)",
             low=1e-4,
             high=10.0,
         )
@@ -88,7 +89,8 @@ class CoilDriver(Node):
             self,
             "future_tolerance",
             0.05,
-            "a command stamped further ahead than this [s] of the node's clock is refused",
+            "wall time: a command stamped further ahead than this [s] of the node's clock is "
+            "refused (lock-step: a command waits for the measurement of its step)",
             low=0.0,
             high=10.0,
         )
@@ -167,6 +169,7 @@ class CoilDriver(Node):
         self.count = {"applied": 0, "saturated": 0, "refused": 0, "watchdog_zeros": 0}
         if self.lockstep:
             self.count["repeated_steps"] = 0
+            self.count["unmatched_inputs"] = 0  # dropped by the join: their partner never came
         if self.allocator is not None:
             self.count["coil_limited"] = 0
         self.fault = ""
@@ -338,7 +341,7 @@ class CoilDriver(Node):
         lock-step it is stamped 1 ns after the last step answered: after everything it
         follows, and never a step's stamp, so never taken for a step's answer."""
         if self.lockstep:
-            stamp = self.last_stamp + 1 if self.last_stamp is not None else 0
+            stamp = self.last_stamp + 1 if self.last_stamp is not None else 1
         else:
             stamp = self.get_clock().now().nanoseconds
         self.publish(stamp, np.zeros(3))
@@ -350,6 +353,8 @@ class CoilDriver(Node):
         self._saturated_reported = self.count["saturated"]
         level = common.ERROR if self.fault else (common.WARN if saturating else common.OK)
         message = self.fault or ("saturating" if saturating else "applying")
+        if self.lockstep:
+            self.count["unmatched_inputs"] = self.join.dropped
         values = dict(self.count, u_max_Tpm=self.u_max, saturation=self.policy)
         if self.thermal is not None:
             status = self.thermal.status()

@@ -19,6 +19,8 @@ QoS choices (documented in the README):
 * subscriptions to ``measured_position`` and ``reference``, which a lab may feed from its own
   vision system or planner: reliable and *volatile* (INPUT_QOS, REFERENCE_INPUT_QOS), which any
   reliable publisher satisfies. A best-effort publisher there is reported as incompatible.
+  Exception: in lock-step the controller subscribes to ``reference`` transient local
+  (REFERENCE_QOS), so that samples sent before it matched the source are not lost.
 * ``/clock``: reliable publisher, keep last 10 (rclpy's own time source subscribes best effort,
   which is compatible).
 * ``diagnostics``: reliable, keep last 10.

@@ -25,11 +25,12 @@ from typing import Any
 
 import numpy as np
 from rclpy.serialization import deserialize_message
-from rosbags.typesys import Stores, get_typestore
+
+from ..bags import typestore
 
 _STAMP = struct.Struct("<iI")
 _F64 = struct.Struct("<d")
-_STORE = get_typestore(Stores.ROS2_JAZZY)
+_STORE = typestore()
 
 
 def serialize_exact(msg: Any) -> bytes:
