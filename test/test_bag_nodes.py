@@ -356,6 +356,49 @@ def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
 # as processes
 
 
+def test_recorder_subscribes_to_its_gate_topic_once_the_writers_matched(ctx, tmp_path) -> None:
+    # The plant starts once measured_position has its subscribers: with the gate, the recorder
+    # is one of them only after it matched the chain's writers, so the bag misses no step.
+    recorder = BagRecorder(
+        context=ctx,
+        parameter_overrides=[
+            Parameter("out", value=str(tmp_path / "rec")),
+            Parameter("topics", value=["measured_position", "state_estimate"]),
+            Parameter("gate_topic", value="measured_position"),
+            Parameter("gate_after", value=["state_estimate"]),
+        ],
+    )
+    source = Node("source", context=ctx)
+    meas_pub = source.create_publisher(PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(recorder)
+    executor.add_node(source)
+    try:
+        spin_for(executor, 1.0)
+        assert meas_pub.get_subscription_count() == 0  # no writer of state_estimate yet
+        estimate_pub = source.create_publisher(Odometry, common.STATE_ESTIMATE, common.CHAIN_QOS)
+        assert spin_until(executor, lambda: meas_pub.get_subscription_count() == 1)
+        assert estimate_pub.get_subscription_count() == 1
+    finally:
+        recorder.close()
+        executor.shutdown()
+        recorder.destroy_node()
+        source.destroy_node()
+
+
+def test_recorder_refuses_a_gate_topic_it_does_not_record(ctx, tmp_path) -> None:
+    with pytest.raises(common.NodeConfigError, match="gate topic 'applied_gradient'"):
+        BagRecorder(
+            context=ctx,
+            parameter_overrides=[
+                Parameter("out", value=str(tmp_path / "rec")),
+                Parameter("topics", value=["measured_position"]),
+                Parameter("gate_topic", value="measured_position"),
+                Parameter("gate_after", value=["applied_gradient"]),
+            ],
+        )
+
+
 def _run_node(module: str, *params: str) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     env.pop("ROS_LOCALHOST_ONLY", None)

@@ -909,11 +909,13 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     assert np.all(np.diff(t) > 0)
     # Stamped on the loop's 1 ms deadline grid; a cycle the machine did not run is a longer
     # step, and p, v, a agree with the stamps (derivative_consistency's docstring: order 1
-    # when they do not). The velocity's trapezoid rule is held to the regular 1 ms steps, where
-    # its own error is negligible; over a stall of 100 ms and more it alone reaches 10 %.
+    # when they do not). The quadrature rules are held to intervals where their own error is
+    # small: up to 20 ms for the position (corrected trapezoid, (omega h)^4 / 720 = 2e-6), the
+    # regular 1 ms steps for the velocity (trapezoid); this test's own executor thread stalls
+    # the loop for 100 ms and more at times, where the rules alone reach 1 % and 10 %.
     assert np.all(np.diff(t_ns) % MS == 0)
     assert (np.diff(t_ns) // MS - 1).sum() == node.count["missed_cycles"]
-    assert derivative_consistency(t_ns, p, v, a).position < 1e-3
+    assert derivative_consistency(t_ns, p, v, a, max_interval_s=0.02).position < 1e-3
     assert derivative_consistency(t_ns, p, v, a, max_interval_s=1e-3).velocity < 1e-2
     # Bounded by the filter's limits (from the force limit), smooth, and it starts at the robot.
     assert np.linalg.norm(v, axis=1).max() <= node.filter.v_max * (1 + 1e-9)

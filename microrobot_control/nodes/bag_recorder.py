@@ -22,6 +22,14 @@ does not include the time the sample then waited for this Python callback; when 
 not give one, or under ``MICROROBOT_EXECUTOR=events`` (rclpy's EventsExecutor fails on
 callbacks that take the message info), it is ``time.time_ns()`` in the callback.
 
+**Gate** (``gate_topic``, ``gate_after``): the recorder subscribes to ``gate_topic`` last, once
+each topic of ``gate_after`` has a matched publisher (or after ``gate_timeout`` of wall time,
+with a warning naming the topics still unmatched). ``scripts/run_graph`` gates
+``measured_position`` after the chain's writers: the plant, which starts once that topic has its
+subscribers, then starts only when the recorder has every writer of the session. Matched late,
+a writer's transient-local history covers only its last 1000 samples, and a loaded machine
+matched the recorder a second and more into a run: the bag lacked the first steps.
+
 The MCAP chunks are zstd-compressed (a recorded session shrinks about sevenfold, for some
 2 ms of CPU per MB; every MCAP reader, rosbag2's included, reads them). ``out`` must not
 exist. On SIGINT/SIGTERM the bag is closed cleanly (``metadata.yaml`` and the MCAP summary
@@ -38,8 +46,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rclpy.clock import Clock as RclpyClock
+from rclpy.clock import ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosbags.interfaces import (
     Qos,
@@ -145,8 +156,31 @@ class BagRecorder(Node):
                 list(common.TOPIC_TYPES),
                 common.ParameterDescriptor(description="topics to record (names of the design)"),
             ).value
+            gate_after = self.declare_parameter(
+                "gate_after",
+                Parameter.Type.STRING_ARRAY,
+                common.ParameterDescriptor(
+                    description="topics whose publishers must have matched before the gate "
+                    "topic is subscribed"
+                ),
+            ).value
         except ParameterException as exc:
             raise common.NodeConfigError(str(exc)) from None
+        gate = common.declare_str(
+            self,
+            "gate_topic",
+            "",
+            "subscribe to this topic last, once every topic of gate_after has a matched "
+            "publisher ('' = no gate)",
+        )
+        self.gate_timeout = common.declare_float(
+            self,
+            "gate_timeout",
+            30.0,
+            "open the gate after this much wall time even if a writer is missing [s]",
+            low=0.0,
+            high=3600.0,
+        )
         if not out:
             raise common.NodeConfigError("parameter out is required (-p out:=DIRECTORY)")
         if Path(out).exists():
@@ -165,7 +199,15 @@ class BagRecorder(Node):
                 raise common.NodeConfigError(f"topic {topic!r} is not one of: {known}")
             if name not in names:
                 names.append(name)
-        classes = {name: message_class(common.TOPIC_TYPES[name]) for name in names}
+        gate_after = list(gate_after or [])
+        for topic in [gate, *gate_after]:
+            if topic and _contract_name(topic) not in names:
+                raise common.NodeConfigError(
+                    f"gate topic {topic!r} is not one of the recorded topics"
+                )
+        self.gate = _contract_name(gate) if gate else None
+        self.gate_after = [_contract_name(t) for t in gate_after]
+        self.classes = {name: message_class(common.TOPIC_TYPES[name]) for name in names}
         self.with_info = os.environ.get("MICROROBOT_EXECUTOR", "lean") != "events"
         try:
             self.writer = bags.RawBagWriter(
@@ -184,16 +226,40 @@ class BagRecorder(Node):
         self.subs: dict[str, Any] = {}
         self.resolved: dict[str, str] = {}  # contract name -> topic name in the bag
         for name in names:
-            qos = recording_qos(name)
-            if self.with_info:
-                callback = functools.partial(self.on_message, name)
-            else:
-                callback = functools.partial(self.on_message_no_info, name)
-            sub = common.make_subscription(self, classes[name], name, callback, qos, raw=True)
-            self.subs[name] = sub
-            self.resolved[name] = sub.topic_name
-            self.counts[sub.topic_name] = 0
+            if name != self.gate:
+                self._subscribe(name)
+        if self.gate is not None:
+            self.resolved[self.gate] = self.resolve_topic_name(self.gate)
+            self.gate_timer = self.create_timer(
+                0.05, self.check_gate, clock=RclpyClock(clock_type=ClockType.STEADY_TIME)
+            )
         self.get_logger().info(f"recording {len(names)} topics into {out}")
+
+    def _subscribe(self, name: str) -> None:
+        qos = recording_qos(name)
+        if self.with_info:
+            callback = functools.partial(self.on_message, name)
+        else:
+            callback = functools.partial(self.on_message_no_info, name)
+        sub = common.make_subscription(self, self.classes[name], name, callback, qos, raw=True)
+        self.subs[name] = sub
+        self.resolved[name] = sub.topic_name
+        self.counts[sub.topic_name] = 0
+
+    def check_gate(self) -> None:
+        """Subscribe to the gate topic once every writer of gate_after has matched."""
+        missing = [n for n in self.gate_after if self.subs[n].get_publisher_count() == 0]
+        waited = time.monotonic() - self.started
+        if missing and waited < self.gate_timeout:
+            return
+        if missing:
+            self.get_logger().warning(
+                f"no publisher on {', '.join(missing)} after {waited:.0f} s: subscribing to "
+                f"{self.gate} anyway"
+            )
+        self.destroy_timer(self.gate_timer)
+        self._subscribe(self.gate)
+        self.get_logger().info(f"every writer matched: recording {self.gate} too")
 
     # -- recording ---------------------------------------------------------------------------
     def on_message(self, name: str, data: bytes, info: dict[str, Any] | None) -> None:
@@ -231,6 +297,7 @@ class BagRecorder(Node):
         for name, topic in self.resolved.items():
             if not writer.has_topic(topic):
                 self._add_topic(name, topic, from_graph=False)
+            self.counts.setdefault(topic, 0)
         # What recording cost, for the benchmarks (the recorder has no diagnostics of its own:
         # it would record them).
         writer.set_custom_data("recorder_cpu_s", f"{time.process_time():.4f}")
