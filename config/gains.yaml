@@ -29,6 +29,8 @@ controller:
     u_max: 0.07835320275293309
     feed_gravity: true
     formulation: weighted
+    sample_period: 0.001
+    certified_delay: 0.016
 observer:
   ros__parameters:
     L_x: [2346.398800674202, 2409728.520266044]

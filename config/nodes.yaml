@@ -14,17 +14,34 @@ plant_simulator:
     retry_period: 0.25      # [s] wall, lock-step: republish an unanswered step
     clock_period: 0.01      # [s] sim, lock-step: /clock every 10 steps (0: every step)
     gradient_timeout: 0.02  # [s] real time: an older applied gradient counts as zero
+    # Timing model, lock-step only (run_graph --camera-rate, --latency, ... set these):
+    camera_rate: 0.0        # [Hz] frames per second, dividing the sample rate (0: every step)
+    latency: 0.0            # [s] exposure to actuation
+    jitter: 0.0             # [s] extra latency, uniform in [0, jitter]
+    drop_rate: 0.0          # share of frames lost
+    drop_burst: 1           # frames lost in a row
+    stalls: ""              # "T:S,T:S": no frame for S seconds from T
+    coast_time: 0.1         # [s] a gradient acts at most this long after its frame (then zero)
+    timing_seed: -1         # -1: the run's seed
 observer:
   ros__parameters:
     scenario_file: ""       # gravity (the known part of w) and the initial estimate (Table 2)
     initialize_from_measurement: false
     applied_gradient_timeout: 0.02   # [s] wall time
+    max_gap: 0.1            # [s] longer without a measurement: restart at it instead of correcting
+    camera_rate: 0.0        # [Hz] the gains must be for this frame period (0: the scenario's rate)
+    actuation_latency: 0.0  # [s] lock-step: applied gradients act from their stamp plus this
+    coast_time: 0.1         # [s] lock-step: ... and at most this long after it
 controller:
   ros__parameters:
     scenario_file: ""       # gravity, fed forward when the gains say feed_gravity
     integrate_measurement: true
     input_timeout: 0.02     # [s] wall time
     reference_timeout: 0.1  # [s] wall time
+    max_latency: 0.0        # [s] wall time: refuse older estimates (0: the gains' certified delay)
+    camera_rate: 0.0        # [Hz] the gains must be for this frame period (0: the scenario's rate)
+    actuation_latency: 0.0  # [s] the estimate is predicted to the stamp (wall: publish) plus this
+    coast_time: 0.1         # [s] lock-step: a command acts at most this long after its stamp
 coil_driver:
   ros__parameters:
     robot_file: ""          # u_max = F_max / (V M) of this robot when u_max is 0
@@ -36,6 +53,7 @@ coil_driver:
     bias_field: 0.015       # [T] B0 along +z, magnetises and orients the robot
     command_timeout: 0.02   # [s] (p99 measurement-to-actuation latency here: about 8 ms)
     future_tolerance: 0.05  # [s]
+    max_latency: 0.0        # [s] wall time: refuse older commands (run_graph: the certified delay)
 bag_player:
   ros__parameters:
     lookahead: 0.05         # [s] sim time published ahead of /clock

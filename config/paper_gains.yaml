@@ -27,11 +27,13 @@ controller:
     X0_z: [0.0025, 0.0, 0.0]
     u_bar_max_z: 20.3719925845947
     alpha_z: 0.0
-    u_max: 0.07835320275293309
     a: 153.60120538259628
     b: 260.0020403611656
+    u_max: 0.07835320275293309
     feed_gravity: false
     formulation: paper
+    sample_period: 0.001
+    certified_delay: 0.1
 observer:
   ros__parameters:
     L_x: [10.0088, 82.7766]

@@ -173,19 +173,34 @@ def controller_checks(axis: str, ax: AxisGains, a: float, lambda_scale: float = 
     return checks
 
 
-def sampled_loop_matrix(ax: AxisGains, a: float, dt: float, *, delay: int = 0) -> np.ndarray:
+def sampled_loop_matrix(
+    ax: AxisGains,
+    a: float,
+    dt: float,
+    *,
+    delay: int = 0,
+    predict: bool = False,
+    a_true: float | None = None,
+    b_ratio: float = 1.0,
+) -> np.ndarray:
     """Linear map of one axis of the implemented discrete loop (reference and w at zero).
 
     State ``[p, v, p_hat(k-1), v_hat(k-1), integral, u_bar(k-1), ..., u_bar(k-1-delay)]``: the
     plant held over each period, the sampled observer fed the current measurement and told the
     gradient that acted, the integral of the measured error, ``u_bar = -K [p_hat, v_hat,
     integral]``. With ``delay`` d > 0 the gradient computed at step k acts from step k + d
-    (measurement-to-actuation latency of d periods).
+    (measurement-to-actuation latency of d periods). With ``predict`` the controller feeds back
+    the estimate predicted over those d periods through the gradients already on their way (as
+    the nodes and the simulation do). ``a_true`` and ``b_ratio`` make the plant differ from the
+    model the observer and the prediction use (drag ``a_true``, gain ``b_ratio`` times the
+    model's).
     """
     from .observer import observer_matrices
 
     A, B, C = plant_model(a)
     Ad, Bd = _zoh(A, B, dt)
+    At, Bt = _zoh(*plant_model(a if a_true is None else a_true)[:2], dt)
+    Bt = Bt * b_ratio
     Phi, Gu, Gy = observer_matrices(a, ax.L, dt)
     Kp = ax.K[:2].reshape(1, 2)
     Ki = float(ax.K[2])
@@ -197,13 +212,20 @@ def sampled_loop_matrix(ax: AxisGains, a: float, dt: float, *, delay: int = 0) -
     Xh[:, 0:2] = Gy @ C
     Xh[:, 2:4] = Phi
     Xh[:, acting_prev : acting_prev + 1] += Gu
-    U = -Kp @ Xh
+    Xp = Xh
+    if predict and delay > 0:
+        # x_p = Ad^d x_hat(k) + sum_j Ad^(d-1-j) Bd u_bar(k+j-d): the commands on their way
+        Xp = np.linalg.matrix_power(Ad, delay) @ Xh
+        for j in range(delay):
+            col = 4 + delay - j  # u_bar(k + j - d)
+            Xp[:, col : col + 1] += np.linalg.matrix_power(Ad, delay - 1 - j) @ Bd
+    U = -Kp @ Xp
     U[0, 4] -= Ki
     if delay == 0:
-        M[0:2] = np.hstack([Ad, np.zeros((2, n - 2))]) + Bd @ U
+        M[0:2] = np.hstack([At, np.zeros((2, n - 2))]) + Bt @ U
     else:
-        M[0:2, 0:2] = Ad
-        M[0:2, 4 + delay : 5 + delay] = Bd  # computed d - 1 steps ago, acts now
+        M[0:2, 0:2] = At
+        M[0:2, 4 + delay : 5 + delay] = Bt  # computed d steps ago, acts now
     M[2:4] = Xh
     M[4, 4] = 1.0
     M[4, 0] = dt
@@ -213,12 +235,68 @@ def sampled_loop_matrix(ax: AxisGains, a: float, dt: float, *, delay: int = 0) -
     return M
 
 
-def delay_margin(ax: AxisGains, a: float, dt: float, *, longest: int = 100) -> int:
-    """Largest measurement-to-actuation delay, in whole periods, the sampled loop survives."""
+#: Model mismatch the certified delay holds for: drag and gradient gain each within this
+#: relative spread of the model's (the Monte Carlo campaign's default mismatch).
+DELAY_MISMATCH = 0.2
+
+
+def delay_margin(
+    ax: AxisGains,
+    a: float,
+    dt: float,
+    *,
+    longest: int = 100,
+    predict: bool = False,
+    mismatch: float = 0.0,
+) -> int:
+    """Largest measurement-to-actuation delay, in whole periods, the sampled loop survives
+    (with ``predict``: the controller that predicts over it; with ``mismatch`` m: for every
+    plant with drag and gain in ``[1 - m, 1 + m]`` times the model's, checked at the corners
+    and the nominal point)."""
+    corners = [(a, 1.0)]
+    if mismatch > 0.0:
+        spread = (1.0 - mismatch, 1.0 + mismatch)
+        corners += [(a * fa, fb) for fa in spread for fb in spread]
     for d in range(longest + 1):
-        if np.abs(np.linalg.eigvals(sampled_loop_matrix(ax, a, dt, delay=d))).max() >= 1.0:
-            return d - 1
+        for a_true, b_ratio in corners:
+            M = sampled_loop_matrix(
+                ax, a, dt, delay=d, predict=predict, a_true=a_true, b_ratio=b_ratio
+            )
+            if np.abs(np.linalg.eigvals(M)).max() >= 1.0:
+                return d - 1
     return longest
+
+
+def delay_check(axis: str, ax: AxisGains, gains: Gains) -> Check:
+    """The latency the file says it is certified for is within this axis's delay margin (with
+    prediction, robust to :data:`DELAY_MISMATCH`, as :func:`certified_delay`)."""
+    periods = delay_margin(ax, gains.a, gains.sample_period, predict=True, mismatch=DELAY_MISMATCH)
+    margin = max(periods, 0) * gains.sample_period
+    claimed = float(gains.certified_delay)
+    slack = 1e-12
+    return Check(
+        axis,
+        "loop",
+        "certified delay within the margin",
+        claimed - margin,
+        (claimed - margin) / gains.sample_period,
+        claimed <= margin + slack,
+        f"file: {claimed * 1e3:g} ms; the predicting loop is stable up to {margin * 1e3:g} ms "
+        f"for drag and gain within +/-{DELAY_MISMATCH * 100:g} %"
+        + (" (no delay recorded: commands are refused at any latency)" if not claimed else ""),
+    )
+
+
+def certified_delay(gains: Gains) -> float:
+    """The latency [s] the implemented sampled loop of ``gains`` is certified stable with: the
+    smallest :func:`delay_margin` of the three axes, for the controller that predicts its
+    estimate over the latency, robust to :data:`DELAY_MISMATCH` of drag and gain, in seconds
+    (0 if an axis has none)."""
+    periods = min(
+        delay_margin(ax, gains.a, gains.sample_period, predict=True, mismatch=DELAY_MISMATCH)
+        for ax in gains.axes
+    )
+    return max(periods, 0) * gains.sample_period
 
 
 def _zoh(A, B, dt):
@@ -240,13 +318,95 @@ def loop_check(axis: str, ax: AxisGains, a: float, dt: float) -> Check:
     )
 
 
-def verify_gains(gains: Gains) -> list[Check]:
-    """Every check of every axis of ``gains``."""
+#: Gaps between measurements are checked on a grid of this fraction of the sample period.
+GAP_GRID = 0.1
+
+
+def gap_maps(ax: AxisGains, a: float, dt: float, max_gap: float) -> tuple[np.ndarray, list]:
+    """The estimate-error maps of one axis of the observer on stamps (``TimedObserver``).
+
+    For every gap ``h`` from ``dt`` to ``max_gap`` on a grid of ``GAP_GRID * dt``: the exact
+    prediction then the gap's correction, ``(I - Ld(h) C) Ad(h)``; and for any longer gap the
+    restart (position from the measurement, velocity predicted), ``diag(0, 1) Ad(max_gap)``,
+    the worst of them since the velocity error decays as ``exp(-a h)``. Returns the gaps [s]
+    and the maps (the restart last).
+    """
+    from .kernels import gap_gain
+    from .observer import observer_poles
+
+    _, _, C = plant_model(a)
+    poles = observer_poles(a, np.tile(np.asarray(ax.L, dtype=float).reshape(1, 2), (3, 1)))
+
+    def Ad(h: float) -> np.ndarray:  # exp(A h) of [[0, 1], [0, -a]], in closed form
+        g = -np.expm1(-a * h) / a
+        return np.array([[1.0, g], [0.0, 1.0 - a * g]])
+
+    step = GAP_GRID * dt
+    gaps = dt + step * np.arange(int(round((max_gap - dt) / step)) + 1)
+    gain = np.zeros((3, 2))
+    maps = []
+    for h in gaps:
+        gap_gain(a, poles, float(h), gain)
+        maps.append((np.eye(2) - gain[0].reshape(2, 1) @ C) @ Ad(float(h)))
+    maps.append(np.diag([0.0, 1.0]) @ Ad(max_gap))
+    return gaps, maps
+
+
+def gap_certificate(maps: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """A common quadratic Lyapunov function of every gap map, and its worst contraction.
+
+    ``P = diag(1, r)`` (position in m, velocity in m/s), ``r`` the value on a log grid from
+    1e-10 to 1 s^2 that minimises ``max_h lambda_max(P^-1 M_h^T P M_h)``: if that is below one,
+    ``e^T P e`` shrinks at every correction whatever the sequence of gaps, so the estimate
+    error of the observer on stamps converges for any pattern of lost frames. ``maps`` as
+    :func:`gap_maps` returns them.
+    """
+    stacked = np.stack(maps)
+    best = (np.inf, 1.0)
+    for r in np.logspace(-10, 0, 201):
+        d = np.array([1.0, r])
+        scaled = stacked * np.sqrt(d)[None, :, None] / np.sqrt(d)[None, None, :]
+        # P^-1/2 M^T P M P^-1/2 = N^T N with N = P^1/2 M P^-1/2
+        worst = float(np.linalg.eigvalsh(np.einsum("nki,nkj->nij", scaled, scaled)).max())
+        best = min(best, (worst, float(r)))
+    return np.diag([1.0, best[1]]), best[0]
+
+
+def gap_check(axis: str, ax: AxisGains, a: float, dt: float, max_gap: float) -> Check:
+    """Check the common Lyapunov function of :func:`gap_certificate` by its eigenvalues."""
+    _, maps = gap_maps(ax, a, dt, max_gap)
+    P, _ = gap_certificate(maps)
+    margins = [_equilibrated_max_eig(M.T @ P @ M - P) for M in maps]
+    raw = max(m[0] for m in margins)
+    eq = max(m[1] for m in margins)
+    frames = int(round(max_gap / dt))
+    return Check(
+        axis,
+        "gaps",
+        "observer on stamps, any gap",
+        raw,
+        eq,
+        eq < 0.0,
+        f"M' P M < P for gaps of 1 to {frames} periods (grid {GAP_GRID:g} period), restart "
+        f"beyond; P = diag(1, {P[1, 1]:.3g} s^2)",
+    )
+
+
+def verify_gains(gains: Gains, *, max_gap: float | None = None) -> list[Check]:
+    """Every check of every axis of ``gains`` (``max_gap`` [s]: the observer's restart gap,
+    default :data:`microrobot_control.timing.DEFAULT_MAX_GAP`)."""
+    from .timing import DEFAULT_MAX_GAP
+
+    gap = DEFAULT_MAX_GAP if max_gap is None else float(max_gap)
     checks: list[Check] = []
     for name, ax in zip(AXES, gains.axes, strict=True):
         checks += observer_checks(name, ax, gains.a, gains.sample_period)
         checks += controller_checks(name, ax, gains.a)
         checks.append(loop_check(name, ax, gains.a, gains.sample_period))
+        checks.append(delay_check(name, ax, gains))
+        checks.append(
+            gap_check(name, ax, gains.a, gains.sample_period, max(gap, gains.sample_period))
+        )
     return checks
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from . import __version__
 from .config import AXES, config_path, load_robot, load_scenario
 from .errors import MicrorobotError
+from .timing import DEFAULT_COAST_TIME, add_timing_arguments, describe, timing_from_arguments
 
 EXIT_FAIL = 1
 EXIT_USAGE = 2
@@ -42,14 +43,24 @@ def _load_model(args):
 
 
 def cmd_synthesize(args) -> int:
-    from .certificates import format_table, summarize, verify_gains
+    import dataclasses
+
+    from .certificates import certified_delay, format_table, summarize, verify_gains
     from .design import load_design, synthesize
     from .gains import write_gains
 
     robot, scenario = _load_model(args)
+    if args.camera_rate is not None:
+        if not (args.camera_rate > 0.0 and args.camera_rate < float("inf")):
+            raise MicrorobotError(f"--camera-rate must be positive, got {args.camera_rate:g}")
+        # The loop is sampled at the camera's frames: design and certify for that period.
+        scenario = dataclasses.replace(scenario, sample_rate=float(args.camera_rate))
+    if args.latency is not None and not (0.0 <= args.latency < 1.0):
+        raise MicrorobotError(f"--latency must be in [0, 1) s, got {args.latency:g}")
     design_file = args.design or _default("design_paper.yaml" if args.paper else "design.yaml")
     settings = load_design(design_file, scenario)
     gains, report = synthesize(robot, scenario, settings, minimize_lambda=args.minimize_lambda)
+    gains = dataclasses.replace(gains, certified_delay=certified_delay(gains))
     checks = verify_gains(gains)
     groups = summarize(checks)
     print(
@@ -70,6 +81,18 @@ def cmd_synthesize(args) -> int:
             f"u_bar_max = {report.u_bar_max[i]:.4g} m/s^2"
         )
     print(f"solver time (Clarabel, {2 * len(AXES)} problems): {report.solve_time * 1e3:.1f} ms")
+    print(
+        f"sampled at {1.0 / gains.sample_period:g} Hz; certified delay (latency the sampled "
+        f"loop stays stable with) {gains.certified_delay * 1e3:g} ms"
+    )
+    if args.latency is not None and gains.certified_delay + 1e-12 < args.latency:
+        print(
+            f"error: the design is certified for {gains.certified_delay * 1e3:g} ms of latency, "
+            f"less than --latency {args.latency * 1e3:g} ms; {args.out} not written (a design "
+            "with a slower loop, e.g. config/design_realtime.yaml, tolerates more)",
+            file=sys.stderr,
+        )
+        return EXIT_FAIL
     if not all(groups.values()):
         print(format_table(checks))
         failing = ", ".join(k for k, v in groups.items() if not v)
@@ -82,7 +105,9 @@ def cmd_synthesize(args) -> int:
         f"microrobot_control {__version__} gains: formulation {settings.formulation}\n"
         f"robot {robot.source}, scenario {scenario.source}, design {design_file}"
         + (", lambda minimised" if args.minimize_lambda else "")
-        + "\nverified: observer, controller and sampled-loop certificates hold "
+        + f"\nsampled at {1.0 / gains.sample_period:g} Hz, certified delay "
+        f"{gains.certified_delay * 1e3:g} ms"
+        + "\nverified: observer, controller, sampled-loop and gap certificates hold "
         "(microrobot verify FILE)"
     )
     out = Path(args.out)
@@ -105,16 +130,25 @@ def cmd_verify(args) -> int:
         "observer": "observer certificate (Theorem 1)",
         "controller": "controller certificate (Theorem 2, LMIs 51-52)",
         "loop": "sampled closed loop",
+        "gaps": "observer on stamps, every gap (lost frames)",
     }
     if groups.get("loop"):
-        from .certificates import delay_margin
+        from .certificates import DELAY_MISMATCH, delay_margin
 
-        margins = [delay_margin(ax, gains.a, gains.sample_period) for ax in gains.axes]
-        shown = ", ".join(
-            f"{name} {m * gains.sample_period * 1e3:g} ms"
-            for name, m in zip(AXES, margins, strict=True)
+        ms = 1e3 * gains.sample_period
+        plain = [delay_margin(ax, gains.a, gains.sample_period) for ax in gains.axes]
+        predicted = [
+            delay_margin(ax, gains.a, gains.sample_period, predict=True, mismatch=DELAY_MISMATCH)
+            for ax in gains.axes
+        ]
+        print(
+            "delay margin of the sampled loop (latency it stays stable with): without "
+            "prediction "
+            + ", ".join(f"{n} {m * ms:g} ms" for n, m in zip(AXES, plain, strict=True))
+            + f"; predicting over the latency, drag and gain within +/-{DELAY_MISMATCH * 100:g} %: "
+            + ", ".join(f"{n} {m * ms:g} ms" for n, m in zip(AXES, predicted, strict=True))
         )
-        print(f"delay margin of the sampled loop (latency it stays stable with): {shown}")
+        print(f"certified delay recorded in the file: {gains.certified_delay * 1e3:g} ms")
     for group, ok in groups.items():
         failing = sorted({c.axis for c in checks if c.group == group and not c.ok})
         print(f"{names[group]}: {'holds' if ok else 'FAILS on ' + ', '.join(failing)}")
@@ -144,9 +178,20 @@ def cmd_simulate(args) -> int:
             f"--duration {args.duration:g} must exceed the scenario's settle_time "
             f"{scenario.settle_time:g} s"
         )
-    result = simulate(robot, scenario, gains, duration=args.duration, seed=args.seed)
+    run_seed = scenario.seed if args.seed is None else args.seed
+    timing = timing_from_arguments(args, seed=run_seed)
+    result = simulate(
+        robot,
+        scenario,
+        gains,
+        duration=args.duration,
+        seed=args.seed,
+        timing=timing,
+        coast_time=args.coast_time,
+    )
     m = result.metrics
     print(f"simulated {m.duration_s:.1f} s at {scenario.sample_rate:g} Hz, gains {gains_name}")
+    print(f"  timing: {describe(timing, scenario.sample_rate)}")
     print(f"  after {m.settle_time_s:g} s:")
     print(
         f"    RMS 3D tracking error   {_um(m.rms_error_m)}  "
@@ -160,7 +205,12 @@ def cmd_simulate(args) -> int:
     )
     print(
         f"  whole run: peak |u| {m.peak_gradient_Tpm:.5f} T/m of {gains.u_max:.5f} "
-        f"(force {m.peak_force_N:.3g} N), saturated {m.saturated_fraction * 100:.3f} % of steps"
+        f"(force {m.peak_force_N:.3g} N), saturated {m.saturated_fraction * 100:.3f} % of "
+        "commands"
+    )
+    print(
+        f"    RMS error, last 10 s    {_um(m.rms_error_last_10s_m)}; "
+        f"{'RUNAWAY: the error exceeded 5 mm' if m.runaway else 'no runaway (error < 5 mm)'}"
     )
     if args.out:
         out = Path(args.out)
@@ -179,7 +229,13 @@ def cmd_simulate(args) -> int:
                 (
                     other,
                     simulate(
-                        robot, scenario, read_gains(other), duration=args.duration, seed=args.seed
+                        robot,
+                        scenario,
+                        read_gains(other),
+                        duration=args.duration,
+                        seed=args.seed,
+                        timing=timing,
+                        coast_time=args.coast_time,
                     ).metrics,
                 )
             )
@@ -337,6 +393,21 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="find the smallest attenuation the force limit allows",
     )
+    p.add_argument(
+        "--camera-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="frames per second the loop is sampled at (default: the scenario's sample rate)",
+    )
+    p.add_argument(
+        "--latency",
+        type=float,
+        default=None,
+        metavar="S",
+        help="measurement-to-actuation latency the design must be certified for [s]: fail "
+        "(exit 1) if its delay margin is shorter",
+    )
     p.add_argument("--out", required=True, help="gains file to write (ROS 2 parameter YAML)")
     p.set_defaults(func=cmd_synthesize)
 
@@ -351,6 +422,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=None, help="overrides the scenario's seed")
+    add_timing_arguments(p)
+    p.add_argument(
+        "--coast-time",
+        type=float,
+        default=DEFAULT_COAST_TIME,
+        metavar="S",
+        help="a command acts at most this long after its frame's exposure, then zero "
+        f"(default {DEFAULT_COAST_TIME:g} s)",
+    )
     p.add_argument("--out", default=None, help="folder for log.npz and metrics.json")
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
     p.add_argument(

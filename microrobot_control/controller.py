@@ -88,11 +88,14 @@ class TrackingController:
         a_d: np.ndarray,
         *,
         dt: float | None = None,
+        p_d_measured: np.ndarray | None = None,
     ) -> np.ndarray:
         """Gradient command [T/m] for this period (within ``u_max``); advances the integral.
 
-        ``dt`` [s] overrides the sample period for the integral (wall-time mode, where the
-        time since the last update can be several periods).
+        ``dt`` [s] overrides the sample period for the integral (the time the measurement
+        stands for when frames were missed). The estimate and ``p_d``, ``v_d``, ``a_d`` are
+        taken at the instant the command acts; ``p_d_measured`` (default ``p_d``) is the
+        reference at the measurement's exposure, which the integrated error compares with.
         """
 
         def vec(x):
@@ -104,7 +107,7 @@ class TrackingController:
             self.b,
             self.g_ff,
             self.u_max,
-            self.dt,
+            self.dt if dt is None else float(dt),
             self.integrate_measurement,
             self.integral,
             vec(position_estimate),
@@ -113,6 +116,7 @@ class TrackingController:
             vec(p_d),
             vec(v_d),
             vec(a_d),
+            vec(p_d if p_d_measured is None else p_d_measured),
             self._u,
             self.u_bar,
             self.saturated,

@@ -4,7 +4,8 @@ Layout (SI, matrices row-major)::
 
     controller:
       ros__parameters: {K_x, K_y, K_z, lambda_x.., Xc_x.., Cz_x.., X0_x.., u_bar_max_x..,
-                        alpha_x.., u_max, a, b, feed_gravity, formulation}
+                        alpha_x.., u_max, a, b, feed_gravity, formulation, sample_period,
+                        certified_delay}
     observer:
       ros__parameters: {L_x.., mu_x.., Po_x.., a, b, sample_period}
 
@@ -58,6 +59,10 @@ class Gains:
         The controller feeds the known gravity forward.
     formulation : str
         ``weighted`` or ``paper``.
+    certified_delay : float
+        Measurement-to-actuation latency the sampled loop is certified stable with [s]
+        (:func:`microrobot_control.certificates.certified_delay`, checked by ``verify``);
+        the controller and the coil driver refuse commands later than it. 0: not recorded.
     """
 
     axes: tuple[AxisGains, AxisGains, AxisGains]
@@ -68,6 +73,7 @@ class Gains:
     feed_gravity: bool = True
     formulation: str = "weighted"
     source: str = "<memory>"
+    certified_delay: float = 0.0
 
     @property
     def K(self) -> np.ndarray:
@@ -107,6 +113,8 @@ def gains_to_dict(gains: Gains) -> dict[str, Any]:
     ctl["u_max"] = float(gains.u_max)
     ctl["feed_gravity"] = bool(gains.feed_gravity)
     ctl["formulation"] = gains.formulation
+    ctl["sample_period"] = float(gains.sample_period)
+    ctl["certified_delay"] = float(gains.certified_delay)
     obs["sample_period"] = float(gains.sample_period)
     return {"controller": {"ros__parameters": ctl}, "observer": {"ros__parameters": obs}}
 
@@ -171,6 +179,8 @@ class ControllerSection:
     feed_gravity: bool
     formulation: str
     source: str = "<memory>"
+    sample_period: float | None = None  # [s] (files before the certified delay: absent)
+    certified_delay: float = 0.0  # [s] 0: not recorded
 
     @property
     def K(self) -> np.ndarray:
@@ -239,6 +249,8 @@ def controller_section(
         feed_gravity=feed_gravity,
         formulation=formulation,
         source=source,
+        sample_period=r.number("sample_period", positive=True) if r.has("sample_period") else None,
+        certified_delay=r.number("certified_delay", 0.0, nonnegative=True),
     )
 
 
@@ -249,7 +261,9 @@ def gains_from_dict(data: dict[str, Any], *, source: str = "<memory>") -> Gains:
         top.section("controller").section("ros__parameters").data, source=source
     )
     obs = observer_section(top.section("observer").section("ros__parameters").data, source=source)
-    for name in ("a", "b"):
+    for name in ("a", "b", "sample_period"):
+        if name == "sample_period" and ctl.sample_period is None:
+            continue
         if not np.isclose(getattr(obs, name), getattr(ctl, name), rtol=1e-9):
             raise ConfigError(
                 f"differs from controller.ros__parameters.{name}",
@@ -280,6 +294,7 @@ def gains_from_dict(data: dict[str, Any], *, source: str = "<memory>") -> Gains:
         feed_gravity=ctl.feed_gravity,
         formulation=ctl.formulation,
         source=source,
+        certified_delay=ctl.certified_delay,
     )
 
 

@@ -9,6 +9,7 @@ run at 1 kHz take a fraction of a second instead of seconds. Same source, same a
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -58,12 +59,16 @@ def controller_step(
     p_d,
     v_d,
     a_d,
+    p_d_measured,
     u_out,
     u_bar_out,
     saturated_out,
 ):
-    """Gradient command of one period on each axis; advances ``integral`` in place.
+    """Gradient command on each axis; advances ``integral`` in place.
 
+    ``p_hat``, ``v_hat`` and ``p_d``, ``v_d``, ``a_d`` are taken at the instant the command
+    will act (the state predicted there, the reference there); ``y`` and ``p_d_measured`` at
+    the measurement's exposure, for the integral, which advances by ``dt`` [s].
     ``u_bar = -K [p_hat - p_d, v_hat - v_d, integral]``,
     ``u = (u_bar + a v_d + a_d - g_ff) / b`` clipped to ``+/- u_max``; the integral of the
     measured (or estimated) error is frozen on an axis while integrating would deepen its
@@ -80,7 +85,7 @@ def controller_step(
         else:
             u_clipped = u
         sat = u_clipped != u
-        step = ((y[i] - p_d[i]) if integrate_measurement else e) * dt
+        step = ((y[i] - p_d_measured[i]) if integrate_measurement else e) * dt
         # d u / d integral = -K[i, 2] / b: integrating deepens the saturation when the
         # resulting change of u has the sign of u.
         if not (sat and (-K[i, 2] * step) * u > 0.0):
@@ -102,6 +107,127 @@ def plant_step(coef, b, x, u, w):
         v = x[i, 1]
         x[i, 0] = coef[0] * p + coef[1] * v + coef[3] * acc
         x[i, 1] = coef[2] * v + coef[4] * acc
+
+
+def propagate(a, x, acc, h):
+    """Exact motion of ``p' = v, v' = -a v + acc`` over ``h`` [s] on each axis, in place.
+
+    ``x`` (3, 2) is [p, v] [m, m/s], ``acc`` (3,) the acceleration held over the interval
+    [m/s^2]: ``v(h) = e v + g acc`` and ``p(h) = p + g v + (h - g) acc / a`` with
+    ``e = exp(-a h)`` and ``g = (1 - e) / a`` (computed as ``-expm1(-a h) / a``, accurate for
+    short intervals). Any ``h >= 0``: no assumed period.
+    """
+    g = -math.expm1(-a * h) / a
+    e = 1.0 - a * g
+    q = (h - g) / a
+    for i in range(3):
+        p = x[i, 0]
+        v = x[i, 1]
+        x[i, 0] = p + g * v + q * acc[i]
+        x[i, 1] = e * v + g * acc[i]
+
+
+def gap_gain(a, poles, h, out):
+    """Correction gain of the observer after ``h`` [s] without a correction, on each axis.
+
+    The predictor-corrector ``x+ = x- + Ld (y - p-)`` after an exact prediction over ``h`` has
+    the error map ``(I - Ld C) Ad(h)``; ``Ld`` places its eigenvalues at ``exp(s_i h)``, the
+    poles ``s_i`` of the certified continuous observer mapped over the interval that really
+    passed (Ackermann's formula for the pair ``(Ad(h), C Ad(h))``, in closed form):
+    ``Ld0 = 1 - exp((s1 + s2 + a) h)``, ``Ld1 = (e - (z1 + z2) + z1 z2 / e) / g`` with
+    ``e = exp(-a h)``, ``g = (1 - e) / a``, ``z_i = exp(s_i h)``. Every such map is stable,
+    whatever the gap; a long gap tends to a restart from the measurement.
+
+    ``poles`` (3, 3) holds per axis ``[re1, re2, im]``: two real poles (``im = 0``) or the pair
+    ``re1 +/- j im``; ``out`` (3, 2) receives ``Ld``.
+    """
+    g = -math.expm1(-a * h) / a
+    e = 1.0 - a * g
+    for i in range(3):
+        re1 = poles[i, 0]
+        re2 = poles[i, 1]
+        im = poles[i, 2]
+        if im == 0.0:
+            zsum = math.exp(re1 * h) + math.exp(re2 * h)
+        else:
+            zsum = 2.0 * math.exp(re1 * h) * math.cos(im * h)
+        ratio = math.exp((re1 + re2 + a) * h)  # z1 z2 / e, finite for any h
+        out[i, 0] = 1.0 - ratio
+        out[i, 1] = (e - zsum + ratio) / g
+
+
+def correct(x, gain, y):
+    """``x += gain (y - p)`` on each axis, in place (``x`` (3, 2), ``gain`` (3, 2))."""
+    for i in range(3):
+        r = y[i] - x[i, 0]
+        x[i, 0] += gain[i, 0] * r
+        x[i, 1] += gain[i, 1] * r
+
+
+# Input timelines: the gradients that act, each from a switch instant until the next one or
+# its deadline (then zero), as a ring of CAPACITY entries. ``state`` (2,) int64: head, count.
+TIMELINE_CAPACITY = 2048
+
+
+def timeline_push(switch, deadline, value, state, t_switch, t_deadline, u):
+    """Append a gradient ``u`` (3,) that acts from ``t_switch`` until ``t_deadline`` [ns].
+    Switch instants must not decrease. Returns False (nothing added) when the ring is full."""
+    n = switch.shape[0]
+    if state[1] >= n:
+        return False
+    j = (state[0] + state[1]) % n
+    switch[j] = t_switch
+    deadline[j] = t_deadline
+    for i in range(3):
+        value[j, i] = u[i]
+    state[1] += 1
+    return True
+
+
+def timeline_prune(switch, state, t):
+    """Forget entries that a later entry has replaced by ``t`` [ns]."""
+    n = switch.shape[0]
+    while state[1] >= 2 and switch[(state[0] + 1) % n] <= t:
+        state[0] = (state[0] + 1) % n
+        state[1] -= 1
+
+
+def timeline_at(switch, deadline, value, state, t, u_out):
+    """The gradient acting at ``t`` [ns] into ``u_out`` (zero before the first switch and
+    after the deadline of the one in force); returns the next instant after ``t`` at which
+    that changes (a switch or that deadline), or -1 if none is known."""
+    n = switch.shape[0]
+    for i in range(3):
+        u_out[i] = 0.0
+    following = -1
+    current = -1
+    for k in range(state[1]):
+        j = (state[0] + k) % n
+        if switch[j] <= t:
+            current = j
+        else:
+            following = switch[j]
+            break
+    if current >= 0 and t < deadline[current]:
+        for i in range(3):
+            u_out[i] = value[current, i]
+        if following < 0 or deadline[current] < following:
+            following = deadline[current]
+    return following
+
+
+def timeline_propagate(switch, deadline, value, state, x, a, b, base, t0, t1, u, acc):
+    """Propagate ``x`` (3, 2) exactly from ``t0`` to ``t1`` [ns] under the acceleration
+    ``b u(t) + base`` [m/s^2], ``u(t)`` the timeline's gradient, in pieces between its
+    switches and deadlines. ``u``, ``acc`` (3,) are scratch."""
+    t = t0
+    while t < t1:
+        following = timeline_at_c(switch, deadline, value, state, t, u)
+        end = t1 if following < 0 or following > t1 else following
+        for i in range(3):
+            acc[i] = b * u[i] + base[i]
+        propagate_c(a, x, acc, (end - t) * 1e-9)
+        t = end
 
 
 # Columns of the packed segment table of a vessel phantom (see wall.segment_table): start a,
@@ -284,27 +410,54 @@ def wall_contact(seg, wall, x, normal):
     MIN_CLEARANCE,
     CONTACTS,
     CONTACT_STEPS,
-) = range(12)
-SUMMARY_SIZE = 12
+    COMMANDS,
+    EST_FRAMES,
+    SUM_E2_LAST,
+    MAX_E2_ALL,
+    COAST_COMMANDS,
+) = range(17)
+SUMMARY_SIZE = 17
+
+
+def reference_at(t, dt_ns, p_d, v_d, a_d, p_out, v_out, a_out):
+    """The reference at ``t`` [ns], linear between the samples at ``k dt_ns`` (as the
+    controller node interpolates between bag samples), held after the last."""
+    n = p_d.shape[0]
+    k = t // dt_ns
+    if k >= n - 1:
+        k = n - 1
+        w = 0.0
+    else:
+        w = (t - k * dt_ns) / dt_ns
+    for i in range(3):
+        if w == 0.0:
+            p_out[i] = p_d[k, i]
+            v_out[i] = v_d[k, i]
+            a_out[i] = a_d[k, i]
+        else:
+            p_out[i] = (1.0 - w) * p_d[k, i] + w * p_d[k + 1, i]
+            v_out[i] = (1.0 - w) * v_d[k, i] + w * v_d[k + 1, i]
+            a_out[i] = (1.0 - w) * a_d[k, i] + w * a_d[k + 1, i]
 
 
 def _closed_loop(
-    plant_coef,
+    plant_a,
     plant_b,
     x,
-    phi,
-    gu,
-    gy,
-    obs_b,
+    model_a,
+    model_b,
+    poles,
     gravity,
     xh,
+    max_gap_ns,
     K,
-    a,
-    b,
     g_ff,
     u_max,
     u_limit,
-    dt,
+    frame_ns,
+    latency_ns,
+    coast_ns,
+    coast_predict,
     integrate_measurement,
     integral,
     p_d,
@@ -312,6 +465,10 @@ def _closed_loop(
     a_d,
     w,
     noise,
+    dt_ns,
+    exposure_step,
+    delivered,
+    act_ns,
     seg,
     wall,
     log,
@@ -323,104 +480,314 @@ def _closed_loop(
     log_clearance,
     log_contact,
     first,
+    last,
     contact_tolerance,
+    timelines_switch,
+    timelines_deadline,
+    timelines_value,
+    timelines_state,
     summary,
 ):
     """The in-process loop of :func:`microrobot_control.simulation.simulate` over ``len(p_d)``
-    steps: measure, estimate, command, saturate, apply, and, with a vessel (``seg`` has rows),
-    the near-wall forces and the wall contact.
+    physics steps of ``dt_ns`` (errors summed from step ``first``, and over the last window
+    from step ``last``), frames on the schedule ``exposure_step`` / ``delivered`` /
+    ``act_ns`` (:class:`microrobot_control.timing.FrameSchedule`).
 
-    With ``log`` the logs are written in place (``log_clearance`` [m] and ``log_contact`` are the
-    state after each step's wall contact: NaN and False without a vessel). Either way the
-    running ``summary`` (SUMMARY_SIZE,) is filled: sums of squared errors from step ``first``
-    (the settle time) on, peaks and counts over the whole run; without ``log`` the log arrays
-    are not touched (they may be empty), which saves most of the memory traffic of a run.
+    At each delivered frame (exposed at the start of its step): the observer predicts its
+    estimate exactly from the last frame through the gradients that acted (as it models them:
+    each from its frame's stamp plus ``latency_ns`` until the next one or its deadline, the
+    stamp plus ``coast_ns``), corrects it with the gain for the interval that passed
+    (:func:`gap_gain`) or, after more than ``max_gap_ns``, restarts its position at the
+    measurement; the controller predicts that estimate to the instant its command will act
+    (stamp plus ``latency_ns``) through the commands already on their way, takes the reference
+    there, integrates the measured error over at most one frame period, and commands; the
+    gradient within ``u_limit`` acts on the robot from ``act_ns`` of the frame until the next
+    command or the deadline (then zero). Between those instants the robot moves exactly, with
+    the disturbance of each physics step held over it; with a vessel (``seg`` has rows) the
+    near-wall forces and the wall contact apply at each step.
+
+    The three timelines (the robot's, the observer's and the controller's) live in
+    ``timelines_*`` (3 rings, see :func:`timeline_push`). With ``log`` the per-step logs are
+    written in place: state, last measurement, estimate, the gradient acting at the step's
+    start, whether the last command saturated, clearance and contact (NaN and False without a
+    vessel). Either way ``summary`` (SUMMARY_SIZE,) is filled: sums of squared tracking errors
+    from step ``first`` on, estimation errors at the delivered frames from ``first`` on, peaks
+    and counts; ``summary[SAT_STEPS]`` counts saturated commands, ``summary[COMMANDS]`` all.
+    Returns 0, or 1 if a timeline overflowed (more commands on their way than it holds).
     """
     n = p_d.shape[0]
+    nf = exposure_step.shape[0]
     vessel = seg.shape[0] > 0
     near = vessel and wall[WALL_NEAR] != 0.0
     normal = np.zeros(3)
-    w_k = np.zeros(3)
+    base = np.zeros(3)
     a_wall = np.zeros(3)
     y = np.zeros(3)
-    acc = np.zeros(3)
-    for i in range(3):
-        acc[i] = gravity[i]
     u = np.zeros(3)
     u_bar = np.zeros(3)
     sat = np.zeros(3, dtype=np.bool_)
     applied = np.zeros(3)
+    scratch_u = np.zeros(3)
+    scratch_acc = np.zeros(3)
+    gain = np.zeros((3, 2))
+    xp = np.zeros((3, 2))
+    pd = np.zeros(3)
+    vd = np.zeros(3)
+    ad = np.zeros(3)
+    pdi = np.zeros(3)
+    vdi = np.zeros(3)
+    adi = np.zeros(3)
+    acting = np.zeros(3)
+    base_ctl = np.zeros(3)
+    truth_sw, truth_dl, truth_u, truth_st = (
+        timelines_switch[0],
+        timelines_deadline[0],
+        timelines_value[0],
+        timelines_state[0],
+    )
+    obs_sw, obs_dl, obs_u, obs_st = (
+        timelines_switch[1],
+        timelines_deadline[1],
+        timelines_value[1],
+        timelines_state[1],
+    )
+    ctl_sw, ctl_dl, ctl_u, ctl_st = (
+        timelines_switch[2],
+        timelines_deadline[2],
+        timelines_value[2],
+        timelines_state[2],
+    )
+    for j in range(3):
+        timelines_state[j, 0] = 0
+        timelines_state[j, 1] = 0
     for j in range(SUMMARY_SIZE):
         summary[j] = 0.0
     summary[MIN_CLEARANCE] = np.inf if vessel else np.nan
     touching = False
+    last_sat = False
+    t_hat = -frame_ns  # the initial estimate stands one frame before the first
+    t_meas = -1  # exposure of the last delivered frame (none yet)
+    f = 0
     for k in range(n):
-        for i in range(3):
-            y[i] = x[i, 0] + noise[k, i]
+        t0 = k * dt_ns
+        while f < nf and exposure_step[f] < k:
+            f += 1
+        if f < nf and exposure_step[f] == k and delivered[f]:
+            for i in range(3):
+                y[i] = x[i, 0] + noise[k, i]
+            # observer: exact prediction to the exposure, then the gain of the gap
+            timeline_prune_c(obs_sw, obs_st, t_hat)
+            timeline_propagate_c(
+                obs_sw,
+                obs_dl,
+                obs_u,
+                obs_st,
+                xh,
+                model_a,
+                model_b,
+                gravity,
+                t_hat,
+                t0,
+                scratch_u,
+                scratch_acc,
+            )
+            gap = t0 - t_hat
+            if gap > max_gap_ns:
+                for i in range(3):
+                    xh[i, 0] = y[i]
+            else:
+                gap_gain_c(model_a, poles, gap * 1e-9, gain)
+                correct_c(xh, gain, y)
+            t_hat = t0
+            t_meas = t0
+            # controller: the estimate at the instant the command will act
+            t_act = t0 + latency_ns
+            for i in range(3):
+                xp[i, 0] = xh[i, 0]
+                xp[i, 1] = xh[i, 1]
+            timeline_prune_c(ctl_sw, ctl_st, t0)
+            timeline_propagate_c(
+                ctl_sw,
+                ctl_dl,
+                ctl_u,
+                ctl_st,
+                xp,
+                model_a,
+                model_b,
+                gravity,
+                t0,
+                t_act,
+                scratch_u,
+                scratch_acc,
+            )
+            reference_at_c(t_act, dt_ns, p_d, v_d, a_d, pd, vd, ad)
+            reference_at_c(t0, dt_ns, p_d, v_d, a_d, pdi, vdi, adi)
+            span = gap if gap < frame_ns else frame_ns
+            controller_step_c(
+                K,
+                model_a,
+                model_b,
+                g_ff,
+                u_max,
+                span * 1e-9,
+                integrate_measurement,
+                integral,
+                xp[:, 0],
+                xp[:, 1],
+                y,
+                pd,
+                vd,
+                ad,
+                pdi,
+                u,
+                u_bar,
+                sat,
+            )
+            any_sat = False
+            for i in range(3):
+                applied[i] = min(max(u[i], -u_limit), u_limit)
+                if abs(applied[i]) > summary[PEAK_U]:
+                    summary[PEAK_U] = abs(applied[i])
+                any_sat = any_sat or sat[i] or applied[i] != u[i]
+            last_sat = any_sat
+            summary[COMMANDS] += 1.0
+            if any_sat:
+                summary[SAT_STEPS] += 1.0
+            deadline = t0 + coast_ns
+            ok = timeline_push_c(ctl_sw, ctl_dl, ctl_u, ctl_st, t_act, deadline, u)
+            ok = timeline_push_c(obs_sw, obs_dl, obs_u, obs_st, t_act, deadline, applied) and ok
+            ok = (
+                timeline_push_c(truth_sw, truth_dl, truth_u, truth_st, act_ns[f], deadline, applied)
+                and ok
+            )
+            if not ok:
+                return 1
+            if k >= first:
+                est2 = 0.0
+                vest2 = 0.0
+                for i in range(3):
+                    d = xh[i, 0] - x[i, 0]
+                    est2 += d * d
+                    d = xh[i, 1] - x[i, 1]
+                    vest2 += d * d
+                summary[SUM_EST2] += est2
+                summary[SUM_VEST2] += vest2
+                summary[EST_FRAMES] += 1.0
+        elif (
+            coast_predict
+            and f < nf
+            and exposure_step[f] == k
+            and t_meas >= 0
+            and t0 - t_meas < coast_ns
+        ):
+            # A frame that never came, within the coast time of the last one: command on the
+            # observer's prediction (no correction, the integral held), to the same deadline.
+            t_act = t0 + latency_ns
+            for i in range(3):
+                xp[i, 0] = xh[i, 0]
+                xp[i, 1] = xh[i, 1]
+                base_ctl[i] = gravity[i] + K[i, 2] * integral[i]
+            timeline_propagate_c(
+                obs_sw,
+                obs_dl,
+                obs_u,
+                obs_st,
+                xp,
+                model_a,
+                model_b,
+                base_ctl,
+                t_hat,
+                t_act,
+                scratch_u,
+                scratch_acc,
+            )
+            reference_at_c(t_act, dt_ns, p_d, v_d, a_d, pd, vd, ad)
+            controller_step_c(
+                K,
+                model_a,
+                model_b,
+                g_ff,
+                u_max,
+                0.0,
+                integrate_measurement,
+                integral,
+                xp[:, 0],
+                xp[:, 1],
+                xp[:, 0],
+                pd,
+                vd,
+                ad,
+                pd,
+                u,
+                u_bar,
+                sat,
+            )
+            any_sat = False
+            for i in range(3):
+                applied[i] = min(max(u[i], -u_limit), u_limit)
+                if abs(applied[i]) > summary[PEAK_U]:
+                    summary[PEAK_U] = abs(applied[i])
+                any_sat = any_sat or sat[i] or applied[i] != u[i]
+            last_sat = any_sat
+            summary[COMMANDS] += 1.0
+            summary[COAST_COMMANDS] += 1.0
+            if any_sat:
+                summary[SAT_STEPS] += 1.0
+            deadline = t_meas + coast_ns
+            ok = timeline_push_c(ctl_sw, ctl_dl, ctl_u, ctl_st, t_act, deadline, u)
+            ok = timeline_push_c(obs_sw, obs_dl, obs_u, obs_st, t_act, deadline, applied) and ok
+            ok = (
+                timeline_push_c(truth_sw, truth_dl, truth_u, truth_st, act_ns[f], deadline, applied)
+                and ok
+            )
+            if not ok:
+                return 1
         if log:
+            timeline_at_c(truth_sw, truth_dl, truth_u, truth_st, t0, acting)
             for i in range(3):
                 log_x[k, i, 0] = x[i, 0]
                 log_x[k, i, 1] = x[i, 1]
                 log_y[k, i] = y[i]
-        observer_step_c(phi, gu, gy, xh, acc, y)
-        controller_step_c(
-            K,
-            a,
-            b,
-            g_ff,
-            u_max,
-            dt,
-            integrate_measurement,
-            integral,
-            xh[:, 0],
-            xh[:, 1],
-            y,
-            p_d[k],
-            v_d[k],
-            a_d[k],
-            u,
-            u_bar,
-            sat,
-        )
-        if k >= first:
-            e2 = 0.0
-            est2 = 0.0
-            vest2 = 0.0
-            for i in range(3):
-                e = x[i, 0] - p_d[k, i]
-                summary[SUM_EX2 + i] += e * e
-                e2 += e * e
-                d = xh[i, 0] - x[i, 0]
-                est2 += d * d
-                d = xh[i, 1] - x[i, 1]
-                vest2 += d * d
-            summary[SUM_E2] += e2
-            summary[SUM_EST2] += est2
-            summary[SUM_VEST2] += vest2
-            if e2 > summary[MAX_E2]:
-                summary[MAX_E2] = e2
-        any_sat = False
-        for i in range(3):
-            if log:
                 log_xh[k, i, 0] = xh[i, 0]
                 log_xh[k, i, 1] = xh[i, 1]
-                log_u[k, i] = u[i]
-            if abs(u[i]) > summary[PEAK_U]:
-                summary[PEAK_U] = abs(u[i])
-            any_sat = any_sat or sat[i]
-            applied[i] = min(max(u[i], -u_limit), u_limit)
-            acc[i] = obs_b * applied[i] + gravity[i]
-        if any_sat:
-            summary[SAT_STEPS] += 1.0
-        if log:
-            log_sat[k] = any_sat
+                log_u[k, i] = acting[i]
+            log_sat[k] = last_sat
+        e2 = 0.0
         for i in range(3):
-            w_k[i] = w[k, i]
+            e = x[i, 0] - p_d[k, i]
+            if k >= first:
+                summary[SUM_EX2 + i] += e * e
+            e2 += e * e
+        if e2 > summary[MAX_E2_ALL]:
+            summary[MAX_E2_ALL] = e2
+        if k >= first:
+            summary[SUM_E2] += e2
+            if e2 > summary[MAX_E2]:
+                summary[MAX_E2] = e2
+        if k >= last:
+            summary[SUM_E2_LAST] += e2
+        # the robot over the step, the disturbance held, the gradient as it switches
+        for i in range(3):
+            base[i] = w[k, i]
         if near:
             near_wall_acceleration_c(seg, wall, x, normal, a_wall)
             for i in range(3):
-                w_k[i] += a_wall[i]
-        plant_step_c(plant_coef, plant_b, x, applied, w_k)
+                base[i] += a_wall[i]
+        timeline_prune_c(truth_sw, truth_st, t0)
+        timeline_propagate_c(
+            truth_sw,
+            truth_dl,
+            truth_u,
+            truth_st,
+            x,
+            plant_a,
+            plant_b,
+            base,
+            t0,
+            t0 + dt_ns,
+            scratch_u,
+            scratch_acc,
+        )
         if vessel:
             clearance, contact = wall_contact_c(seg, wall, x, normal)
             if clearance < summary[MIN_CLEARANCE]:
@@ -437,6 +804,7 @@ def _closed_loop(
         elif log:
             log_clearance[k] = np.nan
             log_contact[k] = False
+    return 0
 
 
 observer_step_c = _compiled(observer_step)
@@ -446,4 +814,12 @@ segment_distance_c = _compiled(segment_distance)
 wall_query_c = _compiled(wall_query)
 near_wall_acceleration_c = _compiled(near_wall_acceleration)
 wall_contact_c = _compiled(wall_contact)
+propagate_c = _compiled(propagate)
+gap_gain_c = _compiled(gap_gain)
+correct_c = _compiled(correct)
+timeline_push_c = _compiled(timeline_push)
+timeline_prune_c = _compiled(timeline_prune)
+timeline_at_c = _compiled(timeline_at)
+timeline_propagate_c = _compiled(timeline_propagate)
+reference_at_c = _compiled(reference_at)
 closed_loop = _compiled(_closed_loop)

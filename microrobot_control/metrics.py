@@ -6,6 +6,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+#: A run whose 3D tracking error ever exceeds this has run away [m].
+RUNAWAY_M = 5e-3
+#: The window of ``rms_error_last_10s_m`` [s].
+LAST_WINDOW_S = 10.0
+
 
 @dataclass(frozen=True)
 class TrackingMetrics:
@@ -26,8 +31,13 @@ class TrackingMetrics:
     peak_force_N : float
         Largest magnetic force on any axis over the whole run [N].
     saturated_fraction : float
-        Fraction of the whole run with at least one axis at the gradient limit.
+        Fraction of the whole run's commands (a recorded session: samples) with at least one
+        axis at the gradient limit.
     settle_time_s, duration_s : float
+    rms_error_last_10s_m : float
+        RMS 3D tracking error over the last 10 s of the run (all of it if shorter) [m].
+    runaway : bool
+        Whether the 3D tracking error ever exceeded :data:`RUNAWAY_M` (5 mm), from the start.
     """
 
     rms_error_m: float
@@ -40,6 +50,8 @@ class TrackingMetrics:
     saturated_fraction: float
     settle_time_s: float
     duration_s: float
+    rms_error_last_10s_m: float = float("nan")
+    runaway: bool = False
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -73,6 +85,9 @@ def tracking_metrics(
     d = velocity_estimate[after] - velocity[after]
     vest2 = np.einsum("ij,ij->i", d, d)
     peak_u = float(np.max(np.abs(gradient))) if len(gradient) else 0.0
+    last = int(np.searchsorted(t, t[-1] - LAST_WINDOW_S, side="right"))
+    whole = position - p_d
+    whole2 = np.einsum("ij,ij->i", whole, whole)
     return TrackingMetrics(
         rms_error_m=float(np.sqrt(np.mean(dist2))),
         max_error_m=float(np.sqrt(dist2.max())),
@@ -84,6 +99,8 @@ def tracking_metrics(
         saturated_fraction=float(np.mean(saturated)) if len(saturated) else 0.0,
         settle_time_s=float(settle_time),
         duration_s=float(t[-1] - t[0]),
+        rms_error_last_10s_m=float(np.sqrt(np.mean(whole2[last:]))),
+        runaway=bool(whole2.max() > RUNAWAY_M**2),
     )
 
 

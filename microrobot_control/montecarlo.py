@@ -175,7 +175,9 @@ VESSEL_BRANCH = "left_up_b"
 _CTX: dict = {}
 
 
-def _init_worker(robot, scenario, gains, phantom, duration, mismatch, seed, start_offset) -> None:
+def _init_worker(
+    robot, scenario, gains, phantom, duration, mismatch, seed, start_offset, timing=None
+) -> None:
     from threadpoolctl import threadpool_limits
 
     from .reference import vessel_reference
@@ -206,6 +208,7 @@ def _init_worker(robot, scenario, gains, phantom, duration, mismatch, seed, star
         mismatch=mismatch,
         seed=seed,
         start_offset=start_offset,
+        timing=timing,
         reference=reference,
         # Every run follows the same reference: sample it once per process.
         reference_samples=reference.sample(np.arange(n) * scenario.dt),
@@ -220,6 +223,9 @@ def _run_one(index: int) -> tuple:
     c = _CTX
     draw = draw_run(c["seed"], index, c["mismatch"], c["start_offset"])
     robot = true_robot(c["robot"], draw)
+    timing = c["timing"]
+    if timing is not None:  # the same timing model, its draws seeded by the run
+        timing = replace(timing, seed=draw.run_seed)
     result = simulate(
         robot,
         run_scenario(c["scenario"], draw),
@@ -230,6 +236,7 @@ def _run_one(index: int) -> tuple:
         seed=draw.run_seed,
         phantom=c["phantom"],
         logs=False,
+        timing=timing,
     )
     m = result.metrics
     return (
@@ -282,12 +289,15 @@ def run_montecarlo(
     phantom=None,
     start_offset: float = START_OFFSET_M,
     chunk_size: int | None = None,
+    timing=None,
 ) -> MonteCarloResult:
     """Run ``runs`` closed-loop simulations with random mismatch, seeds and start offsets.
 
     ``progress(done, total)`` is called after each finished chunk. ``phantom`` defaults to the
     bundled ``config/vessel_phantom.yaml``. ``workers == 1`` runs in this process; more use a
     multiprocessing pool (fork where available) whose workers each compile the kernel once.
+    ``timing`` (:class:`~microrobot_control.timing.TimingModel`) applies to every run, its
+    jitter and losses drawn from the run's own seed.
     """
     duration = _check(runs, workers, float(mismatch), duration, scenario)
     if not (math.isfinite(start_offset) and start_offset >= 0.0):
@@ -300,7 +310,17 @@ def run_montecarlo(
     if chunk_size is None:
         chunk_size = max(1, min(25, math.ceil(runs / (4 * workers))))
     chunks = [list(range(i, min(i + chunk_size, runs))) for i in range(0, runs, chunk_size)]
-    init = (robot, scenario, gains, phantom, duration, float(mismatch), int(seed), start_offset)
+    init = (
+        robot,
+        scenario,
+        gains,
+        phantom,
+        duration,
+        float(mismatch),
+        int(seed),
+        start_offset,
+        timing,
+    )
     rows: dict[int, tuple] = {}
     done = 0
     start = time.perf_counter()
@@ -339,6 +359,9 @@ def run_montecarlo(
         **arrays,
     )
     result.summary = summarize(result)
+    from .timing import TimingModel, describe
+
+    result.summary["timing"] = describe(timing or TimingModel(), scenario.sample_rate)
     return result
 
 
@@ -353,6 +376,7 @@ def format_summary(result: MonteCarloResult) -> str:
             f"Monte Carlo: {s['runs']} runs of {s['duration_s']:g} s, seed {s['seed']}, "
             f"mismatch +/-{s['mismatch'] * 100:g} % (eta, M, r), start offset +/-50 um, "
             f"{s['workers']} workers",
+            f"  timing                       {s.get('timing', 'nominal')}",
             f"  RMS 3D error (after settle)  mean {_um(s['rms_error_mean_m'])}, "
             f"p95 {_um(s['rms_error_p95_m'])}, worst {_um(s['rms_error_worst_m'])}",
             f"  max 3D error (after settle)  worst {_um(s['max_error_worst_m'])}",
@@ -433,6 +457,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gains", default=None, help="gains file (default: config/gains.yaml)")
     p.add_argument("--json", default=None, help="write the summary and per-run values here")
     p.add_argument("--out", default=None, help="folder for the RMS-error histogram PNG")
+    from .timing import add_timing_arguments
+
+    add_timing_arguments(p)
 
 
 def cmd_montecarlo(args) -> int:
@@ -441,7 +468,11 @@ def cmd_montecarlo(args) -> int:
 
     robot = load_robot(args.robot or config_path("robot.yaml"))
     scenario = load_scenario(args.scenario or config_path("scenario_paper.yaml"))
+    from .timing import timing_from_arguments
+
     gains = read_gains(args.gains or config_path("gains.yaml"))
+    timing = timing_from_arguments(args, seed=0)
+    timing.period_steps(scenario.sample_rate)  # a camera rate that cannot run: say so now
     result = run_montecarlo(
         runs=args.runs,
         seed=args.seed,
@@ -452,6 +483,7 @@ def cmd_montecarlo(args) -> int:
         workers=args.workers,
         mismatch=args.mismatch,
         progress=ProgressBar(),
+        timing=None if timing.nominal and timing.camera_rate_hz is None else timing,
     )
     print(format_summary(result))
     if args.json:

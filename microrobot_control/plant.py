@@ -12,7 +12,14 @@ import math
 import numpy as np
 
 from .config import Scenario
-from .kernels import plant_step
+from .kernels import (
+    TIMELINE_CAPACITY,
+    plant_step,
+    timeline_at_c,
+    timeline_propagate_c,
+    timeline_prune_c,
+    timeline_push_c,
+)
 from .model import plant_model, zoh
 from .wall import WallModel
 
@@ -104,6 +111,7 @@ class MicrorobotPlant:
         A, B, _ = plant_model(a)
         Ad, Bd = zoh(A, B, dt)
         self.coef = np.array([Ad[0, 0], Ad[0, 1], Ad[1, 1], Bd[0, 0], Bd[1, 0]])
+        self.a = float(a)
         self.b = float(b)
         self.dt = float(dt)
         self.state = np.zeros((3, 2))
@@ -126,6 +134,19 @@ class MicrorobotPlant:
         """True velocity [m/s] (a copy)."""
         return self.state[:, 1].copy()
 
+    def step_through(
+        self, actuation: ActuationTimeline, t0_ns: int, dt_ns: int, disturbance: np.ndarray
+    ) -> None:
+        """Advance ``dt_ns`` from ``t0_ns`` [ns] with the gradient of ``actuation`` as it
+        switches (exactly, piece by piece: the in-process simulation's arithmetic) and the
+        disturbance [m/s^2] held; the wall as in :meth:`step`."""
+        w = np.asarray(disturbance, dtype=float).reshape(3)
+        if self.wall is not None and self.wall.settings.near_wall_forces:
+            w = w + self.wall.near_wall_acceleration(self.state)
+        actuation.propagate(self.state, self.a, self.b, w, t0_ns, t0_ns + dt_ns)
+        if self.wall is not None:
+            self.clearance, self.in_contact = self.wall.contact(self.state)
+
     def step(self, gradient: np.ndarray, disturbance: np.ndarray) -> None:
         """Advance one period with the applied gradient [T/m] and disturbance [m/s^2] held."""
         w = np.asarray(disturbance, dtype=float).reshape(3)
@@ -134,3 +155,54 @@ class MicrorobotPlant:
         plant_step(self.coef, self.b, self.state, np.asarray(gradient, dtype=float).reshape(3), w)
         if self.wall is not None:
             self.clearance, self.in_contact = self.wall.contact(self.state)
+
+
+class TimelineFullError(RuntimeError):
+    """More gradients on their way to the coils than an :class:`ActuationTimeline` holds."""
+
+
+class ActuationTimeline:
+    """The gradients that act on the robot, each from its switch instant [ns] until the next
+    one or its deadline (then zero): the coils as the in-process simulation models them
+    (the same ring and kernels, :func:`microrobot_control.kernels.timeline_push`)."""
+
+    def __init__(self, capacity: int = TIMELINE_CAPACITY) -> None:
+        self.switch = np.zeros(capacity, dtype=np.int64)
+        self.deadline = np.zeros(capacity, dtype=np.int64)
+        self.value = np.zeros((capacity, 3))
+        self.state = np.zeros(2, dtype=np.int64)
+        self._u = np.zeros(3)
+        self._acc = np.zeros(3)
+
+    def push(self, t_switch: int, t_deadline: int, gradient: np.ndarray) -> None:
+        """``gradient`` [T/m] acts from ``t_switch`` until ``t_deadline`` [ns]; switch instants
+        must not decrease."""
+        u = np.asarray(gradient, dtype=float).reshape(3)
+        if not timeline_push_c(
+            self.switch, self.deadline, self.value, self.state, int(t_switch), int(t_deadline), u
+        ):
+            raise TimelineFullError(f"more than {len(self.switch)} gradients on their way")
+
+    def at(self, t_ns: int) -> np.ndarray:
+        """The gradient acting at ``t_ns`` [T/m]."""
+        out = np.zeros(3)
+        timeline_at_c(self.switch, self.deadline, self.value, self.state, int(t_ns), out)
+        return out
+
+    def propagate(self, x, a, b, base, t0_ns: int, t1_ns: int) -> None:
+        """Move ``x`` (3, 2) exactly from ``t0_ns`` to ``t1_ns`` under ``b u(t) + base``."""
+        timeline_prune_c(self.switch, self.state, int(t0_ns))
+        timeline_propagate_c(
+            self.switch,
+            self.deadline,
+            self.value,
+            self.state,
+            x,
+            a,
+            b,
+            base,
+            int(t0_ns),
+            int(t1_ns),
+            self._u,
+            self._acc,
+        )

@@ -185,3 +185,68 @@ def test_console_script_reports_without_traceback(tmp_path, infeasible_design):
     assert "LMI 38" in line
     assert "smallest feasible lambda" in line
     assert not out.exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Timing: the shared options, synthesis per camera rate and latency
+
+
+def test_simulate_takes_the_timing_options(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    args = ["simulate", "--gains", str(CONFIG / "gains.yaml"), "--duration", "2", "--json"]
+    timing = ["--latency", "0.002", "--drop-rate", "0.3", "--drop-burst", "2", "--stall", "1.2:0.1"]
+    assert main([*args, str(out), *timing]) == 0
+    printed = capsys.readouterr().out
+    assert "latency 2 ms" in printed and "stall 100 ms at 1.2 s" in printed
+    metrics = json.loads(out.read_text())
+    for key in (*METRIC_KEYS, "rms_error_last_10s_m", "runaway"):
+        assert key in metrics
+    assert metrics["runaway"] is False
+    # the same options, the same run
+    again = tmp_path / "again.json"
+    assert main([*args, str(again), *timing]) == 0
+    assert json.loads(again.read_text()) == metrics
+
+
+@pytest.mark.parametrize(
+    "opts, match",
+    [
+        (["--camera-rate", "300"], "must divide"),
+        (["--stall", "20"], "stall"),
+        (["--drop-rate", "1.5"], "drop rate"),
+        (["--latency", "0.2"], "coast time"),
+    ],
+)
+def test_simulate_bad_timing_is_one_line(capsys, opts, match):
+    code = main(["simulate", "--gains", str(CONFIG / "gains.yaml"), "--duration", "2", *opts])
+    assert code == 2
+    assert match in _one_line_error(capsys.readouterr().err)
+
+
+def test_synthesize_per_camera_rate_records_period_and_certified_delay(tmp_path, capsys):
+    out = tmp_path / "g250.yaml"
+    design = str(CONFIG / "design_realtime.yaml")
+    args = ["synthesize", "--camera-rate", "250", "--design", design, "--out", str(out)]
+    assert main([*args, "--latency", "0.02"]) == 0
+    gains = read_gains(out)
+    assert gains.sample_period == pytest.approx(4e-3)
+    assert 0.02 <= gains.certified_delay < 0.1
+    assert main(["verify", str(out)]) == 0
+    capsys.readouterr()
+    # a latency beyond the certified delay: refused, nothing written
+    refused = tmp_path / "refused.yaml"
+    assert (
+        main(["synthesize", "--camera-rate", "250", "--latency", "0.05", "--out", str(refused)])
+        == 1
+    )
+    assert "certified for" in capsys.readouterr().err
+    assert not refused.exists()
+
+
+def test_verify_refuses_a_claimed_delay_beyond_the_margin(tmp_path, capsys, default_gains):
+    import dataclasses
+
+    path = tmp_path / "claims.yaml"
+    write_gains(path, dataclasses.replace(default_gains, certified_delay=0.2))
+    assert main(["verify", str(path)]) == 1
+    assert "certified delay within the margin" in capsys.readouterr().out

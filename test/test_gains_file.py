@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from microrobot_control.certificates import summarize, verify_gains
 from microrobot_control.config import CONFIG_DIR
@@ -11,7 +12,7 @@ from microrobot_control.gains import read_gains
 
 def test_bundled_gains_verify():
     groups = summarize(verify_gains(read_gains(CONFIG_DIR / "gains.yaml")))
-    assert groups == {"observer": True, "controller": True, "loop": True}
+    assert groups == {"observer": True, "controller": True, "loop": True, "gaps": True}
 
 
 def test_bundled_gains_are_the_default_design(default_gains):
@@ -27,7 +28,12 @@ def test_delay_margins():
 
     default = read_gains(CONFIG_DIR / "gains.yaml")
     realtime = read_gains(CONFIG_DIR / "gains_realtime.yaml")
-    assert summarize(verify_gains(realtime)) == {"observer": True, "controller": True, "loop": True}
+    assert summarize(verify_gains(realtime)) == {
+        "observer": True,
+        "controller": True,
+        "loop": True,
+        "gaps": True,
+    }
     for gains in (default, realtime):
         ax, dt = gains.axes[0], gains.sample_period
         d = delay_margin(ax, gains.a, dt)
@@ -40,3 +46,11 @@ def test_delay_margins():
         delay_margin(realtime.axes[0], realtime.a, 1e-3)
         > delay_margin(default.axes[0], default.a, 1e-3) + 2
     )
+
+
+def test_bundled_gains_record_their_period_and_certified_delay():
+    from microrobot_control.certificates import certified_delay
+
+    for name, delay in (("gains.yaml", 16e-3), ("gains_realtime.yaml", 38e-3)):
+        gains = read_gains(CONFIG_DIR / name)
+        assert gains.certified_delay == certified_delay(gains) == pytest.approx(delay)

@@ -263,6 +263,120 @@ def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
     assert not np.array_equal(truths["a"][1][:m], truths["c"][1][:m])
 
 
+@pytest.mark.parametrize(
+    "camera_rate, timing",
+    [
+        (
+            None,
+            [
+                "--latency",
+                "0.002",
+                "--jitter",
+                "0.001",
+                "--drop-rate",
+                "0.2",
+                "--drop-burst",
+                "2",
+                "--stall",
+                "1.5:0.2",
+            ],
+        ),
+        (
+            250.0,
+            [
+                "--camera-rate",
+                "250",
+                "--latency",
+                "0.006",
+                "--jitter",
+                "0.003",
+                "--drop-rate",
+                "0.1",
+                "--stall",
+                "2:0.05",
+                "--coast-time",
+                "0.05",
+            ],
+        ),
+    ],
+    ids=["1kHz", "250Hz"],
+)
+def test_lockstep_graph_is_the_simulation_under_the_timing_model(
+    foreign_bag, tmp_path, camera_rate, timing
+):
+    """The same timing model (and seed) in the lock-step graph and in ``simulate`` with the
+    coils holding a command through lost frames (the graph's way): the same run, step by step."""
+    from microrobot_control.cli import main as microrobot
+    from microrobot_control.config import load_scenario
+    from microrobot_control.gains import read_gains
+    from microrobot_control.simulation import simulate
+    from microrobot_control.timing import Stall, TimingModel
+
+    gains_file = CONFIG_DIR / "gains.yaml"
+    if camera_rate is not None:  # gains for the camera's period (the nodes refuse others)
+        gains_file = tmp_path / "gains_250.yaml"
+        assert (
+            microrobot(
+                [
+                    "synthesize",
+                    "--camera-rate",
+                    "250",
+                    "--design",
+                    str(CONFIG_DIR / "design_realtime.yaml"),
+                    "--out",
+                    str(gains_file),
+                ]
+            )
+            == 0
+        )
+    proc = run_graph(
+        "--bag",
+        foreign_bag,
+        "--out",
+        tmp_path / "t",
+        "--seed",
+        "7",
+        "--compose-all",
+        "--gains",
+        gains_file,
+        *timing,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    truth = read_session(tmp_path / "t" / "bag", require=["ground_truth"]).ground_truth
+    stamps, first = np.unique(truth.stamp_ns, return_index=True)
+    position = truth["position"][first]
+
+    opts = dict(zip(timing[::2], timing[1::2], strict=True))
+    model = TimingModel(
+        camera_rate_hz=camera_rate,
+        latency_s=float(opts["--latency"]),
+        jitter_s=float(opts["--jitter"]),
+        drop_rate=float(opts["--drop-rate"]),
+        drop_burst=int(opts.get("--drop-burst", 1)),
+        stalls=(Stall.parse(opts["--stall"]),),
+        seed=7,
+    )
+    _, p, v, a = synthetic_reference(duration_s=3.005, rate_hz=1000.0, seed=11)
+    n = len(p)  # the bag's samples, 0 to 3.004 s; later the reference is held
+    sim = simulate(
+        load_robot(CONFIG_DIR / "robot.yaml"),
+        load_scenario(CONFIG_DIR / "scenario_paper.yaml"),
+        read_gains(gains_file),
+        duration=n * 1e-3,
+        seed=7,
+        reference_samples=(p, v, a),
+        timing=model,
+        coast_time=float(opts.get("--coast-time", 0.1)),
+        coast="hold",
+    ).log
+    k = stamps // 1_000_000
+    keep = k < n
+    assert keep.sum() >= n - 1
+    np.testing.assert_allclose(position[keep], sim.position[k[keep]], rtol=0, atol=1e-12)
+    # and the timing model did act: frames were lost and the robot left the reference
+    assert sim.gradient.std() > 0
+
+
 def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     # How well real time tracks depends on the machine's load (benchmarks/graph_realtime.py
     # measures it); what must hold on any machine is asserted here.

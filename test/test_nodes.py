@@ -617,24 +617,58 @@ def test_controller_wall_time_stale_reference_gives_zero(graph: Graph) -> None:
     ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
     p, v = ref[0] + 2e-6, np.array([1e-4, 1e-4, 1e-4])
 
-    def step(ref_stamp: int) -> int:
+    def step(ref_stamp: int, *, age_ns: int = 0) -> int:
         now = graph.now_ns()
         reference.publish(reference_msg(ref_stamp if ref_stamp else now, *ref))
-        measured.publish(point_msg(now, p))
+        measured.publish(point_msg(now - age_ns, p))
         assert graph.spin_until(
-            lambda: now in node.measurements and node.reference.newest() is not None
+            lambda: now - age_ns in node.measurements and node.reference.newest() is not None
         )
-        estimate.publish(odometry_msg(now, p, v))
+        estimate.publish(odometry_msg(now - age_ns, p, v))
         count = len(commands)
         assert graph.spin_until(lambda: len(commands) == count + 1)
-        assert stamp_ns(commands[-1]) == now
+        assert stamp_ns(commands[-1]) == now - age_ns
         return now
 
     step(graph.now_ns() - 1_000 * MS)  # reference_timeout is 0.1 s
     np.testing.assert_allclose(vec3(commands[-1].vector), np.zeros(3), atol=0.0)
     assert "reference stale" in node.fault
-    step(0)  # a fresh reference: a real command (gravity feed-forward alone makes it nonzero)
+    # A fresh reference: a real command (gravity feed-forward alone makes it nonzero), once
+    # the estimate reaches the node within the certified delay (16 ms: a loaded machine may
+    # take longer now and then, and is refused for it, as it must be).
+    for _ in range(20):
+        step(0)
+        if "latency" not in node.fault:
+            break
+    assert node.fault == ""
     assert np.any(np.abs(vec3(commands[-1].vector)) > 1e-3)
+
+
+def test_controller_wall_time_refuses_latency_beyond_the_certified_delay(graph: Graph) -> None:
+    node = graph.add(
+        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 5.0),))
+    )
+    assert node.certified_delay == pytest.approx(16e-3)  # config/gains.yaml
+    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
+    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    graph.matched(estimate, measured, reference)
+    ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
+    stamp = graph.now_ns() - 50 * MS  # 50 ms old, far beyond 16 ms
+    reference.publish(reference_msg(graph.now_ns(), *ref))
+    measured.publish(point_msg(stamp, ref[0]))
+    assert graph.spin_until(lambda: stamp in node.measurements)
+    estimate.publish(odometry_msg(stamp, ref[0], np.zeros(3)))
+    assert graph.spin_until(lambda: len(commands) == 1)
+    np.testing.assert_allclose(vec3(commands[-1].vector), np.zeros(3), atol=0.0)
+    assert "latency beyond the certified delay" in node.fault
+    assert node.count["late_estimates"] == 1
+
+
+def test_controller_refuses_a_latency_above_the_certified_one(graph: Graph) -> None:
+    with pytest.raises(common.NodeConfigError, match="max_latency"):
+        controller_node(graph, extra=(Parameter("max_latency", Parameter.Type.DOUBLE, 0.05),))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -768,8 +802,10 @@ def test_plant_realtime_world_keeps_wall_time_and_answers_count(
     assert record["on_time"] + record["late"] == record["steps"]
     assert record["late"] >= record["steps"] // 2 - 5  # the odd steps were never answered
     assert record["measurements"] == node.published >= len(measurements)
-    # one latency per answer received (the last few may still be in flight at shutdown)
-    assert len(answered) - 5 <= len(record["latencies_s"]) <= len(answered)
+    # one latency per answer received: the plant's keep-last-1 subscription drops an answer a
+    # newer one overtook (this test answers in bursts, as often as its spin loop comes round),
+    # and the last few may still be in flight at shutdown
+    assert len(answered) // 2 <= len(record["latencies_s"]) <= len(answered)
     assert len(answered) >= 20
 
 

@@ -45,7 +45,7 @@ def _smallest_lambda(message: str) -> float:
 def test_default_design_verifies(default_gains):
     checks = verify_gains(default_gains)
     assert _failing(checks) == []
-    assert summarize(checks) == {"observer": True, "controller": True, "loop": True}
+    assert summarize(checks) == {"observer": True, "controller": True, "loop": True, "gaps": True}
     # Every axis is checked, observer, controller and sampled loop.
     assert {c.axis for c in checks} == set(AXES)
 

@@ -85,6 +85,16 @@ class CoilDriver(Node):
             low=1e-4,
             high=10.0,
         )
+        self.max_latency = common.declare_float(
+            self,
+            "max_latency",
+            0.0,
+            "wall time: refuse a command whose measurement is older than this [s], the delay "
+            "the gains are certified for (run_graph sets it from the gains file); 0 = "
+            "command_timeout only",
+            low=0.0,
+            high=10.0,
+        )
         self.future_tolerance = common.declare_float(
             self,
             "future_tolerance",
@@ -227,6 +237,9 @@ class CoilDriver(Node):
             fault, detail = "command from the future", f"{(stamp - now) * 1e-9:.3f} s ahead"
         elif now - stamp > self.timeout * 1e9:
             fault, detail = "stale command", f"{(now - stamp) * 1e-9:.4f} s old"
+        elif self.max_latency and now - stamp > self.max_latency * 1e9:
+            fault = "latency beyond the certified delay"
+            detail = f"{(now - stamp) * 1e-6:.2f} ms > {self.max_latency * 1e3:g} ms"
         if fault:
             self.refuse(stamp, fault, detail)
             return

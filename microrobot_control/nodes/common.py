@@ -415,6 +415,16 @@ def verified_gains(
     return gains, scenario
 
 
+def refuse_other_period(sample_period: float, camera_rate: float) -> None:
+    """Raise NodeConfigError unless the gains' sample period is the camera's frame period."""
+    if abs(sample_period * camera_rate - 1.0) > 1e-9:
+        raise NodeConfigError(
+            f"the gains are for a sample period of {sample_period:g} s, the camera runs at "
+            f"{camera_rate:g} Hz ({1.0 / camera_rate:g} s): synthesize gains for it "
+            f"(microrobot synthesize --camera-rate {camera_rate:g})"
+        )
+
+
 def refuse_unverified(what: str, checks: Any) -> None:
     """Raise NodeConfigError listing every failed certificate check (no gains, no actuation)."""
     failing = [f"{c.name} on {c.axis}" for c in checks if not c.ok]

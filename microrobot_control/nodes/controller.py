@@ -12,7 +12,13 @@ that samples published before it matched the source still arrive (a volatile sub
 matched late lost them, and the held reference then depended on discovery timing). A step
 before the reference's first sample holds that sample's position at rest, said in the log and
 counted in diagnostics (``held_before_reference``). On wall time it uses the latest of each,
-and commands zero gradient (with a diagnostics error) when an input is stale or non-finite.
+and commands zero gradient (with a diagnostics error) when an input is stale or non-finite,
+or when the estimate's latency (now minus its measurement's stamp) exceeds the delay the gains
+are certified for (``certified_delay`` of the gains file, which ``microrobot verify`` checks
+against the sampled loop's delay margin; ``max_latency`` may only lower it). Otherwise the
+estimate is predicted from its stamp to the instant the command acts (now plus
+``actuation_latency``) through the commands this node sent, and the reference is taken there:
+the latency measured on the stamps is compensated.
 """
 
 from __future__ import annotations
@@ -30,6 +36,8 @@ from ..certificates import controller_checks
 from ..config import AXES
 from ..controller import TrackingController
 from ..gains import controller_section
+from ..observer import InputTimeline
+from ..timing import DEFAULT_COAST_TIME
 from . import common
 
 
@@ -119,6 +127,43 @@ class ControllerNode(Node):
             low=1e-3,
             high=60.0,
         )
+        max_latency = common.declare_float(
+            self,
+            "max_latency",
+            0.0,
+            "wall-time mode: refuse (zero gradient) an estimate whose measurement is older than "
+            "this [s]; 0 = the delay margin the gains are certified for, larger is refused",
+            low=0.0,
+            high=1.0,
+        )
+        self.actuation_latency = common.declare_float(
+            self,
+            "actuation_latency",
+            0.0,
+            "from the estimate to the coils acting [s], to which the estimate is predicted: "
+            "lock-step, from the measurement's stamp (the plant's timing model latency); wall "
+            "time, from publishing the command",
+            low=0.0,
+            high=1.0,
+        )
+        coast_time = common.declare_float(
+            self,
+            "coast_time",
+            DEFAULT_COAST_TIME,
+            "lock-step: a command acts at most this long after its measurement's stamp [s] "
+            "(the coils' deadline)",
+            low=1e-4,
+            high=10.0,
+        )
+        camera_rate = common.declare_float(
+            self,
+            "camera_rate",
+            0.0,
+            "frames per second of the camera; the gains must be for this period (0: the "
+            "scenario's sample rate)",
+            low=0.0,
+            high=1e6,
+        )
         keys = []
         for a in AXES:
             keys += [
@@ -131,6 +176,7 @@ class ControllerNode(Node):
                 (f"alpha_{a}", 0),
             ]
         keys += [("u_max", 0), ("a", 0), ("b", 0), ("feed_gravity", -1), ("formulation", -2)]
+        keys += [("sample_period", 0), ("certified_delay", 0)]
         gains, scenario = common.verified_gains(
             self,
             "controller",
@@ -143,7 +189,19 @@ class ControllerNode(Node):
             ),
             scenario_file,
         )
-        self.dt = scenario.dt
+        common.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
+        self.dt = gains.sample_period
+        self.latency_ns = round(self.actuation_latency * 1e9)
+        self.coast_ns = round(coast_time * 1e9)
+        self.certified_delay = gains.certified_delay
+        if max_latency > self.certified_delay + 1e-12:
+            raise common.NodeConfigError(
+                f"parameter max_latency = {max_latency:g} s exceeds the delay the gains are "
+                f"certified for, {self.certified_delay:g} s"
+            )
+        self.max_latency_ns = round((max_latency or self.certified_delay) * 1e9)
+        self.model = (gains.a, gains.b, np.asarray(scenario.gravity, dtype=float))
+        self.sent = InputTimeline()
         self.controller = TrackingController(
             gains.a,
             gains.b,
@@ -196,6 +254,8 @@ class ControllerNode(Node):
             "duplicates": 0,
             "reference_out_of_order": 0,
             "held_before_reference": 0,
+            "late_estimates": 0,
+            "latency_p_max_ms": 0.0,
         }
         self.fault = ""
         self.fault_log = common.FaultLog(self.get_logger(), prefix="zero gradient: ")
@@ -204,7 +264,7 @@ class ControllerNode(Node):
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"controller ready ({'lock-step, sim time' if self.lockstep else 'wall time'}), "
-            f"u_max = {gains.u_max:.5g} T/m"
+            f"u_max = {gains.u_max:.5g} T/m, certified delay {self.certified_delay * 1e3:g} ms"
         )
 
     # -- inputs ------------------------------------------------------------------------------
@@ -263,11 +323,31 @@ class ControllerNode(Node):
             stamp = min(self.estimates)
             y = self.measurements.get(stamp)
             newest = self.reference.newest()
-            if y is None or newest is None or newest < stamp:
+            act = stamp + self.latency_ns
+            if y is None or newest is None or newest < act:
                 return
             p_hat, v_hat = self.estimates.pop(stamp)
             self.measurements.pop(stamp)
-            self.command(stamp, p_hat, v_hat, y, self.reference.at(stamp))
+            # The estimate at the instant the command acts, through the commands on their way;
+            # the integral over the time since the last frame, at most a period (a frame that
+            # never came adds nothing).
+            state = np.column_stack([p_hat, v_hat])
+            if np.isfinite(state).all():
+                self.sent.forget_before(stamp)
+                a, b, gravity = self.model
+                self.sent.propagate(state, stamp, act, a, b, gravity)
+            frame_ns = round(self.dt * 1e9)
+            gap = frame_ns if self.last_stamp is None else stamp - self.last_stamp
+            self.command(
+                stamp,
+                state[:, 0],
+                state[:, 1],
+                y,
+                self.reference.at(act),
+                dt=min(gap, frame_ns) * 1e-9,
+                p_d_measured=self.reference.at(stamp)[0],
+                act=act,
+            )
         for old in [
             s for s in self.measurements if self.last_stamp is not None and s <= self.last_stamp
         ]:
@@ -300,18 +380,32 @@ class ControllerNode(Node):
         elif stamp - newest > self.reference_timeout * 1e9:
             fault, detail = "reference stale", f"{(stamp - newest) * 1e-9:.3f} s"
         now = self.get_clock().now().nanoseconds
-        if not fault and now - stamp > self.input_timeout * 1e9:
-            fault, detail = "estimate stale", f"{(now - stamp) * 1e-9:.4f} s"
+        latency = now - stamp
+        self.count["latency_p_max_ms"] = max(self.count["latency_p_max_ms"], latency * 1e-6)
+        if not fault and latency > self.input_timeout * 1e9:
+            fault, detail = "estimate stale", f"{latency * 1e-9:.4f} s"
+        if not fault and latency > self.max_latency_ns:
+            self.count["late_estimates"] += 1
+            fault = "latency beyond the certified delay"
+            detail = f"{latency * 1e-6:.2f} ms > {self.max_latency_ns * 1e-6:g} ms"
         if fault:
             self.zero(stamp, fault, detail)
             return
-        dt = None
-        if self.last_stamp is not None:
-            dt = min(max((stamp - self.last_stamp) * 1e-9, self.dt), 10 * self.dt)
-        ref = self.hold if newest is None else self.reference.at(stamp)
-        self.command(stamp, p_hat, v_hat, y, ref, dt=dt)
+        # The measurement stands for the time since the last one, but never for more than a
+        # period: no windup from frames that never came.
+        dt = self.dt
+        act = now + round(self.actuation_latency * 1e9)
+        state = np.column_stack([p_hat, v_hat])
+        if np.isfinite(state).all():
+            a, b, gravity = self.model
+            self.sent.propagate(state, stamp, act, a, b, gravity)
+        ref = self.hold if newest is None else self.reference.at(act)
+        ref_measured = self.hold if newest is None else self.reference.at(stamp)
+        self.command(
+            stamp, state[:, 0], state[:, 1], y, ref, dt=dt, p_d_measured=ref_measured[0], act=act
+        )
 
-    def command(self, stamp, p_hat, v_hat, y, ref, *, dt: float | None = None) -> None:
+    def command(self, stamp, p_hat, v_hat, y, ref, *, dt=None, p_d_measured=None, act=None) -> None:
         if not (np.isfinite(p_hat).all() and np.isfinite(v_hat).all() and np.isfinite(y).all()):
             self.count["refused_inputs"] += 1
             self.zero(stamp, "non-finite estimate or measurement")
@@ -323,17 +417,25 @@ class ControllerNode(Node):
                     f"step ({stamp * 1e-9:.6f} s): holding its first position until then"
                 )
             self.count["held_before_reference"] += 1
-        u = self.controller.update(p_hat, v_hat, y, ref[0], ref[1], ref[2], dt=dt)
+        u = self.controller.update(
+            p_hat, v_hat, y, ref[0], ref[1], ref[2], dt=dt, p_d_measured=p_d_measured
+        )
         if self.controller.saturated.any():
             self.count["saturated"] += 1
         self.fault = ""
         self.publish(stamp, u)
+        if act is not None:
+            self.sent.record(act, u, until=stamp + self.coast_ns if self.lockstep else None)
+            if not self.lockstep:
+                self.sent.forget_before(stamp)
         self.reference.forget_before(stamp)
 
     def zero(self, stamp: int, kind: str, detail: str = "") -> None:
         self.fault = self.fault_log(kind, detail)
         self.count["zero_commands"] += 1
         self.publish(stamp, np.zeros(3))
+        if not self.lockstep:
+            self.sent.record(self.get_clock().now().nanoseconds, np.zeros(3))
 
     def publish(self, stamp: int, u: np.ndarray) -> None:
         msg = common.vector3_stamped(stamp, u)

@@ -5,9 +5,15 @@ Subscribes ``measured_position`` and ``applied_gradient`` (what really acted); p
 ``diagnostics``. Gains come from the ``observer`` section of a gains file (``--params-file``)
 and must pass the numpy verifier (Theorem 1) before anything is published.
 
-On sim time (lock-step) the estimate for measurement k is computed once the applied gradient
-of step k-1 is known, whatever order the two arrive in, so a run is reproducible bit for bit.
-On wall time the latest applied gradient is used.
+The estimate is computed on the measurement's stamp for whatever interval passed since the
+last one (:class:`~microrobot_control.observer.TimedObserver`): exact prediction through the
+gradients as they acted, then the correction gain of that interval, stable for any gap; after
+more than ``max_gap`` without a measurement the position restarts at the measurement. On sim
+time (lock-step) the estimate for measurement k is computed once the applied gradient of step
+k-1 is known (it acted from stamp k-1), whatever order the two arrive in, so a run is
+reproducible bit for bit. On wall time each applied gradient acts from the instant it is
+received (on this node's clock, the stamps' clock on one host) until the next, and counts as
+zero once it is older than ``applied_gradient_timeout`` (the coil driver's own deadline).
 """
 
 from __future__ import annotations
@@ -22,7 +28,8 @@ from rclpy.node import Node
 from ..certificates import observer_checks
 from ..config import AXES
 from ..gains import observer_section
-from ..observer import LuenbergerObserver
+from ..observer import TimedObserver
+from ..timing import DEFAULT_COAST_TIME, DEFAULT_MAX_GAP
 from . import common
 
 
@@ -53,6 +60,42 @@ class ObserverNode(Node):
             low=1e-4,
             high=10.0,
         )
+        max_gap = common.declare_float(
+            self,
+            "max_gap",
+            DEFAULT_MAX_GAP,
+            "longest interval without a measurement [s] after which the estimate is still "
+            "corrected; beyond it the position restarts at the measurement",
+            low=1e-4,
+            high=10.0,
+        )
+        latency = common.declare_float(
+            self,
+            "actuation_latency",
+            0.0,
+            "lock-step: an applied gradient acts from its measurement's stamp plus this [s] "
+            "(the plant's timing model latency)",
+            low=0.0,
+            high=1.0,
+        )
+        coast_time = common.declare_float(
+            self,
+            "coast_time",
+            DEFAULT_COAST_TIME,
+            "lock-step: an applied gradient acts at most this long after its measurement's "
+            "stamp [s] (the coils' deadline)",
+            low=1e-4,
+            high=10.0,
+        )
+        camera_rate = common.declare_float(
+            self,
+            "camera_rate",
+            0.0,
+            "frames per second of the camera; the gains must be for this period (0: the "
+            "scenario's sample rate)",
+            low=0.0,
+            high=1e6,
+        )
         keys = [(f"L_{a}", 2) for a in AXES] + [(f"mu_{a}", 0) for a in AXES]
         keys += [(f"Po_{a}", 4) for a in AXES] + [("a", 0), ("b", 0), ("sample_period", 0)]
         gains, scenario = common.verified_gains(
@@ -68,11 +111,20 @@ class ObserverNode(Node):
             scenario_file,
         )
         self.dt_ns = round(gains.sample_period * 1e9)
-        self.observer = LuenbergerObserver(
+        common.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
+        self.latency_ns = round(latency * 1e9)
+        self.coast_ns = round(coast_time * 1e9)
+        if max_gap < gains.sample_period:
+            raise common.NodeConfigError(
+                f"parameter max_gap = {max_gap:g} s is shorter than the gains' sample period "
+                f"{gains.sample_period:g} s"
+            )
+        self.observer = TimedObserver(
             gains.a,
             gains.b,
             gains.L,
             gains.sample_period,
+            max_gap=max_gap,
             gravity=scenario.gravity,
             position0=scenario.observer_position0,
             velocity0=scenario.observer_velocity0,
@@ -108,6 +160,8 @@ class ObserverNode(Node):
             "refused_gradients": 0,
             "duplicates": 0,
             "skipped_measurements": 0,
+            "restarts": 0,
+            "longest_gap_ms": 0.0,
         }
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
@@ -128,10 +182,12 @@ class ObserverNode(Node):
                 self.pub.publish(self.last_msg)  # a retried step: answer it again
             return
         if not self.lockstep:
-            if self.latest_applied is not None and (
-                stamp - self.latest_applied[0] > self.timeout * 1e9
-            ):
-                self.observer.apply(np.zeros(3))
+            if self.latest_applied is not None:
+                since, _ = self.latest_applied
+                deadline = since + round(self.timeout * 1e9)
+                if stamp > deadline:
+                    self.observer.apply(deadline, np.zeros(3))
+                    self.latest_applied = None
             self.estimate(stamp, y)
             return
         self.pending[stamp] = y
@@ -144,8 +200,10 @@ class ObserverNode(Node):
             self.count["refused_gradients"] += 1
             u = np.zeros(3)  # the coil driver never applies a non-finite gradient
         if not self.lockstep:
-            self.latest_applied = (stamp, u)
-            self.observer.apply(u)
+            # It acts from about now (it was just applied): never before the stamp it answers.
+            at = max(stamp, self.get_clock().now().nanoseconds)
+            self.latest_applied = (at, u)
+            self.observer.apply(at, u)
             return
         if self.last_stamp is not None and stamp < self.last_stamp:
             return
@@ -162,7 +220,9 @@ class ObserverNode(Node):
                 u = self.applied.pop(self.last_stamp, None)
                 if u is None:
                     return  # the gradient that acted over the last period is not known yet
-                self.observer.apply(u)
+                self.observer.apply(
+                    self.last_stamp + self.latency_ns, u, until=self.last_stamp + self.coast_ns
+                )
             elif self.from_first:
                 self.observer.reset(self.pending[stamp])
             self.estimate(stamp, self.pending.pop(stamp))
@@ -172,13 +232,13 @@ class ObserverNode(Node):
     def estimate(self, stamp: int, y: np.ndarray) -> None:
         if self.last_stamp is None and self.from_first and not self.lockstep:
             self.observer.reset(y)
-        if not self.lockstep and self.last_stamp is not None:
-            # Wall time: measurements that never came (skipped to the newest) still took time.
-            missed = min(round((stamp - self.last_stamp) / self.dt_ns) - 1, 1000)
-            for _ in range(max(missed, 0)):
-                self.observer.predict()
-            self.count["skipped_measurements"] += max(missed, 0)
-        p, v = self.observer.update(y)
+        gap = self.observer.update(stamp, y)
+        if self.last_stamp is not None:
+            # Measurements that never came (skipped to the newest, or lost) took time.
+            self.count["skipped_measurements"] += max(round(gap * 1e9 / self.dt_ns) - 1, 0)
+            self.count["longest_gap_ms"] = max(self.count["longest_gap_ms"], gap * 1e3)
+        self.count["restarts"] = self.observer.restarts
+        p, v = self.observer.position, self.observer.velocity
         msg = Odometry()
         msg.header.stamp = common.ns_to_stamp(stamp)
         msg.header.frame_id = common.VESSEL_FRAME

@@ -3,11 +3,18 @@
 Publishes ``measured_position`` (noisy, frame ``vessel``), ``ground_truth`` (nav_msgs/Odometry)
 and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
 
-* **lock-step** (``mode: lockstep``): publish ``/clock`` = t_k (every ``clock_period`` of
-  simulated time, 10 ms by default) and the measurement of step k,
-  wait for the applied gradient stamped t_k, advance the plant one period with it, repeat. A
-  step that gets no answer within ``retry_period`` (wall time) is published again (the other
-  nodes answer a repeated stamp idempotently), with ``/clock`` at that step, which also covers
+* **lock-step** (``mode: lockstep``): the physics steps at the scenario's sample rate; the
+  camera's frames come from the timing model (:mod:`microrobot_control.timing`: ``camera_rate``,
+  ``latency``, ``jitter``, ``drop_rate``, ``drop_burst``, ``stalls``, seeded by
+  ``timing_seed``; by default a frame every step, no latency). At the exposure of a delivered
+  frame the measurement is published, stamped with it; the applied gradient answering it acts
+  from the frame's actuation instant (exposure plus latency and jitter) until the next one or
+  ``coast_time`` after the exposure (then zero: the coils' deadline), exactly as
+  ``microrobot simulate --coast hold`` models it. The plant advances freely up to the
+  actuation instant of the oldest unanswered frame and waits there. ``ground_truth`` goes out
+  every step, ``/clock`` every ``clock_period`` of simulated time (10 ms by default). A frame
+  that gets no answer within ``retry_period`` (wall time) is published again (the other nodes
+  answer a repeated stamp idempotently), with ``/clock`` at the current step, which also covers
   the start-up, while discovery completes. This node is the clock: it runs on wall time itself
   (``use_sim_time`` false).
 * **real time** (``mode: realtime``): a thread on absolute wall-clock deadlines advances the
@@ -46,7 +53,8 @@ from visualization_msgs.msg import MarkerArray
 from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
 from ..metrics import CONTACT_TOLERANCE_M
-from ..plant import MicrorobotPlant, ScenarioSignals
+from ..plant import ActuationTimeline, MicrorobotPlant, ScenarioSignals, TimelineFullError
+from ..timing import DEFAULT_COAST_TIME, FrameStream, TimingError, TimingModel, parse_stalls
 from ..vessel import load_phantom
 from ..wall import WallModel
 from . import common
@@ -123,6 +131,51 @@ class PlantSimulator(Node):
             low=1e-4,
             high=10.0,
         )
+        timing_values = dict(
+            camera_rate=common.declare_float(
+                self,
+                "camera_rate",
+                0.0,
+                "lock-step: camera frames per second, dividing the sample rate (0: a frame "
+                "every physics step)",
+                low=0.0,
+                high=1e6,
+            ),
+            latency=common.declare_float(
+                self, "latency", 0.0, "lock-step: exposure to actuation [s]", low=0.0, high=1.0
+            ),
+            jitter=common.declare_float(
+                self,
+                "jitter",
+                0.0,
+                "lock-step: extra latency, uniform in [0, jitter] per frame [s]",
+                low=0.0,
+                high=1.0,
+            ),
+            drop_rate=common.declare_float(
+                self, "drop_rate", 0.0, "lock-step: share of frames lost", low=0.0, high=0.999
+            ),
+            drop_burst=common.declare_int(
+                self, "drop_burst", 1, "lock-step: frames lost in a row", low=1, high=1_000_000
+            ),
+            stalls=common.declare_str(
+                self,
+                "stalls",
+                "",
+                "lock-step: 'T:S,T:S,...': no frame arrives for S seconds from T ('' = none)",
+            ),
+        )
+        self.coast_time = common.declare_float(
+            self,
+            "coast_time",
+            DEFAULT_COAST_TIME,
+            "lock-step: a gradient acts at most this long after its frame's exposure [s]",
+            low=1e-4,
+            high=10.0,
+        )
+        timing_seed = common.declare_int(
+            self, "timing_seed", -1, "seed of the jitter and losses (-1: the run's)", low=-1
+        )
         phantom_file = common.declare_str(
             self,
             "phantom_file",
@@ -152,6 +205,42 @@ class PlantSimulator(Node):
             raise common.NodeConfigError(str(exc)) from None
         sc = self.scenario
         self.dt_ns = round(sc.dt * 1e9)
+        run_seed = sc.seed if seed < 0 else seed
+        try:
+            stalls = [t for t in timing_values["stalls"].split(",") if t.strip()]
+            self.timing = TimingModel(
+                camera_rate_hz=timing_values["camera_rate"] or None,
+                latency_s=timing_values["latency"],
+                jitter_s=timing_values["jitter"],
+                drop_rate=timing_values["drop_rate"],
+                drop_burst=timing_values["drop_burst"],
+                stalls=parse_stalls(stalls),
+                seed=run_seed if timing_seed < 0 else timing_seed,
+            )
+            self.frame_stream = FrameStream(self.timing, sc.sample_rate)
+        except TimingError as exc:
+            raise common.NodeConfigError(f"timing model: {exc}") from None
+        frame_period = self.frame_stream.period_steps * sc.dt
+        if self.mode == "realtime" and (
+            not self.timing.nominal or self.frame_stream.period_steps != 1
+        ):
+            raise common.NodeConfigError(
+                "the timing model (camera_rate, latency, jitter, drop_rate, stalls) is for "
+                "lock-step: real time has the graph's real timing"
+            )
+        if self.coast_time < frame_period + self.timing.latency_s + self.timing.jitter_s:
+            raise common.NodeConfigError(
+                f"parameter coast_time = {self.coast_time:g} s must exceed a frame period plus "
+                f"the latency and jitter ({frame_period + self.timing.latency_s:g} s + jitter)"
+            )
+        self.coast_ns = round(self.coast_time * 1e9)
+        self.actuation = ActuationTimeline()
+        # Lock-step frames: the next to expose, and those published and not yet in force.
+        self._block: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._block_i = 0
+        self.next_frame: tuple[int, bool, int] | None = None
+        self.pending: deque[list] = deque()  # [stamp, act_ns, y, answer or None]
+        self.arrived = -1  # the last step whose clock, frame and truth went out
         self.clock_every = max(1, round(clock_period / sc.dt)) if clock_period > 0 else 1
         wall = WallModel(self.phantom, robot, sc.wall) if self.phantom is not None else None
         try:
@@ -242,6 +331,14 @@ class PlantSimulator(Node):
         self.get_logger().info(
             f"plant ready: {self.mode}, {sc.sample_rate:g} Hz, seed "
             f"{sc.seed if seed < 0 else seed}, robot {robot.source}"
+            + (
+                ""
+                if self.timing.nominal and frame_period == sc.dt
+                else f", frames every "
+                f"{frame_period * 1e3:g} ms, latency {self.timing.latency_s * 1e3:g} ms, "
+                f"jitter {self.timing.jitter_s * 1e3:g} ms, {self.timing.drop_rate * 100:g} % "
+                f"lost in runs of {self.timing.drop_burst}, {len(self.timing.stalls)} stalls"
+            )
         )
 
     # -- signals ---------------------------------------------------------------------------------
@@ -282,6 +379,9 @@ class PlantSimulator(Node):
         w, _ = self._signals()
         self.plant.step(u, w)
         self.k += 1
+        self._after_step()
+
+    def _after_step(self) -> None:
         if self.phantom is not None:
             self.min_clearance = min(self.min_clearance, self.plant.clearance)
             touching = self.plant.clearance <= CONTACT_TOLERANCE_M
@@ -305,15 +405,93 @@ class PlantSimulator(Node):
             if self.graph_ready(now):
                 self.started = True
                 self.get_logger().info("subscribers matched: starting at t = 0")
-                self.publish_step(0)
+                self.pump()
             return
         if self.done:
             return
         if now - self.last_publish_wall > self.retry_period:
-            # With the step, the clock: a graph that waits (for a reference that has ended,
+            # With the frames, the clock: a graph that waits (for a reference that has ended,
             # say) must see the time it waits at. Between clock_period ticks the clock would
             # stay behind, and a bag player waiting for it to pass its last sample never ends.
-            self.publish_step(self.k * self.dt_ns, clock=True)
+            self.clock_pub.publish(Clock(clock=common.ns_to_stamp(self.k * self.dt_ns)))
+            for stamp, _, y, answer in self.pending:
+                if answer is None:
+                    self.publish_frame(stamp, y)
+            self.publish_truth(self.k * self.dt_ns)
+            self.last_publish_wall = now
+
+    def _frame(self) -> tuple[int, bool, int]:
+        """The next frame of the timing model: (exposure step, delivered, actuation [ns])."""
+        if self._block is None or self._block_i >= len(self._block[0]):
+            self._block = self.frame_stream.next_block()
+            self._block_i = 0
+        exposure, delivered, act = self._block
+        i = self._block_i
+        self._block_i += 1
+        return int(exposure[i]), bool(delivered[i]), round(float(act[i]) * 1e9)
+
+    def pump(self) -> None:
+        """Lock-step: at each step, ``/clock`` (every ``clock_period``), the measurement of a
+        frame exposed then, the ground truth; put answered gradients in force in order; advance
+        the physics up to the actuation instant of the oldest unanswered frame."""
+        while not self.done:
+            stamp = self.k * self.dt_ns
+            if self.arrived != self.k:  # the first time at this step
+                self.arrived = self.k
+                if self.k % self.clock_every == 0:
+                    self.clock_pub.publish(Clock(clock=common.ns_to_stamp(stamp)))
+                while True:
+                    if self.next_frame is None:
+                        self.next_frame = self._frame()
+                    exposure, delivered, act = self.next_frame
+                    if exposure != self.k:
+                        break
+                    self.next_frame = None
+                    if delivered:
+                        _, noise = self._signals()
+                        y = (self.plant.state[:, 0] + noise).tolist()
+                        self.pending.append([stamp, act, y, None])
+                        self.publish_frame(stamp, y)
+                self.publish_truth(stamp)
+            while self.pending and self.pending[0][3] is not None:
+                f_stamp, f_act, _, u = self.pending.popleft()
+                try:
+                    self.actuation.push(f_act, f_stamp + self.coast_ns, u)
+                except TimelineFullError as exc:
+                    self.get_logger().error(f"plant stopped: {exc}")
+                    self.exit_status = 1
+                    self.done = True
+                    return
+            if self.pending and self.pending[0][1] < stamp + self.dt_ns:
+                return  # the oldest unanswered frame acts within this step: wait for it
+            self.advance_through(stamp)
+            if self.duration > 0.0 and self.k * self.dt_ns >= self.duration * 1e9:
+                self.publish_truth(self.k * self.dt_ns)
+                self.done_at_end()
+                return
+
+    def publish_frame(self, stamp_ns: int, y: list[float]) -> None:
+        now = time.perf_counter()
+        with self.sent_lock:
+            self.sent_wall.setdefault(stamp_ns, now)
+        if self.first_publish_wall is None:
+            self.first_publish_wall = now
+        self.last_publish_wall = now
+        self.measure_pub.publish(self.measure_cdr.fill(stamp_ns, y))
+        self.published += 1
+
+    def publish_truth(self, stamp_ns: int) -> None:
+        """The ground truth of the current step (stamped ``stamp_ns``)."""
+        state = self.plant.state
+        self.truth_pub.publish(
+            self.truth_cdr.fill(stamp_ns, [*state[:, 0].tolist(), *state[:, 1].tolist()])
+        )
+
+    def advance_through(self, stamp_ns: int) -> None:
+        w, _ = self._signals()
+        self.plant.step_through(self.actuation, stamp_ns, self.dt_ns, w)
+        self.k += 1
+        self._after_step()
 
     def on_applied(self, msg: Vector3Stamped) -> None:
         stamp = common.stamp_to_ns(msg.header.stamp)
@@ -331,14 +509,15 @@ class PlantSimulator(Node):
             with self.sent_lock:
                 self.arrivals.append((time.perf_counter(), stamp, u))
             return
-        if not self.started or stamp != self.k * self.dt_ns or self.done:
-            return  # a duplicate answer, or one for a step already taken
-        self.advance(u)
-        if self.duration > 0.0 and self.k * self.dt_ns >= self.duration * 1e9:
-            self.publish_step(self.k * self.dt_ns)
-            self.done_at_end()
+        if not self.started or self.done:
             return
-        self.publish_step(self.k * self.dt_ns)
+        for frame in self.pending:
+            if frame[0] == stamp:
+                if frame[3] is None:  # the first answer of a frame is the one that acts
+                    frame[3] = u
+                    self.pump()
+                return
+        # a duplicate answer, or one for a frame already in force
 
     def done_at_end(self) -> None:
         self.get_logger().info(f"duration reached after {self.k} steps")
