@@ -30,7 +30,7 @@ class Check:
     """
 
     axis: str
-    group: str  # "observer", "controller" or "loop"
+    group: str  # "observer", "controller", "loop" (with the certified delay) or "gaps"
     name: str
     value: float
     margin: float
@@ -250,9 +250,11 @@ def delay_margin(
     mismatch: float = 0.0,
 ) -> int:
     """Largest measurement-to-actuation delay, in whole periods, the sampled loop survives
-    (with ``predict``: the controller that predicts over it; with ``mismatch`` m: for every
-    plant with drag and gain in ``[1 - m, 1 + m]`` times the model's, checked at the corners
-    and the nominal point)."""
+    (with ``predict``: the controller that predicts over it; with ``mismatch`` m: the plants
+    with drag and gain at the corners of ``[1 - m, 1 + m]`` times the model's, and the model
+    itself, each stable: a check at five points of the box, not a proof over all of it).
+    Constant whole-period delays only: a fraction of a period, or a delay that varies, is not
+    covered (the simulation measures those)."""
     corners = [(a, 1.0)]
     if mismatch > 0.0:
         spread = (1.0 - mismatch, 1.0 + mismatch)

@@ -188,6 +188,7 @@ def cmd_simulate(args) -> int:
         seed=args.seed,
         timing=timing,
         coast_time=args.coast_time,
+        coast=args.coast,
     )
     m = result.metrics
     print(f"simulated {m.duration_s:.1f} s at {scenario.sample_rate:g} Hz, gains {gains_name}")
@@ -236,6 +237,7 @@ def cmd_simulate(args) -> int:
                         seed=args.seed,
                         timing=timing,
                         coast_time=args.coast_time,
+                        coast=args.coast,
                     ).metrics,
                 )
             )
@@ -430,6 +432,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="a command acts at most this long after its frame's exposure, then zero "
         f"(default {DEFAULT_COAST_TIME:g} s)",
+    )
+    p.add_argument(
+        "--coast",
+        choices=("predict", "hold"),
+        default="predict",
+        help="through lost frames: command on the observer's prediction (default) or hold the "
+        "last command to its deadline (what the lock-step graph does)",
     )
     p.add_argument("--out", default=None, help="folder for log.npz and metrics.json")
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")

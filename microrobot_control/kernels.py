@@ -565,7 +565,7 @@ def _closed_loop(
     summary[MIN_CLEARANCE] = np.inf if vessel else np.nan
     touching = False
     last_sat = False
-    t_hat = -frame_ns  # the initial estimate stands one frame before the first
+    t_hat = 0  # set at the first delivered frame: the initial estimate stands a frame before it
     t_meas = -1  # exposure of the last delivered frame (none yet)
     f = 0
     for k in range(n):
@@ -576,6 +576,8 @@ def _closed_loop(
             for i in range(3):
                 y[i] = x[i, 0] + noise[k, i]
             # observer: exact prediction to the exposure, then the gain of the gap
+            if t_meas < 0:
+                t_hat = t0 - frame_ns
             timeline_prune_c(obs_sw, obs_st, t_hat)
             timeline_propagate_c(
                 obs_sw,
@@ -686,7 +688,9 @@ def _closed_loop(
             for i in range(3):
                 xp[i, 0] = xh[i, 0]
                 xp[i, 1] = xh[i, 1]
-                base_ctl[i] = gravity[i] + K[i, 2] * integral[i]
+                # the known acceleration and the integral's estimate of the rest of w (gravity
+                # in it unless fed forward)
+                base_ctl[i] = g_ff[i] + K[i, 2] * integral[i]
             timeline_propagate_c(
                 obs_sw,
                 obs_dl,

@@ -78,6 +78,7 @@ class MonteCarloResult:
     contact_time_s: np.ndarray
     wall_s: float = 0.0
     summary: dict = field(default_factory=dict)
+    timing: str = "nominal"  # the timing model of every run, for people
 
     @property
     def within_force_limit(self) -> np.ndarray:
@@ -115,6 +116,7 @@ def summarize(result: MonteCarloResult) -> dict:
         "mismatch": result.mismatch,
         "duration_s": result.duration_s,
         "workers": result.workers,
+        "timing": result.timing,
         "rms_error_mean_m": float(np.mean(rms)),
         "rms_error_p95_m": float(np.percentile(rms, 95)),
         "rms_error_worst_m": float(np.max(rms)),
@@ -358,10 +360,10 @@ def run_montecarlo(
         wall_s=wall,
         **arrays,
     )
-    result.summary = summarize(result)
     from .timing import TimingModel, describe
 
-    result.summary["timing"] = describe(timing or TimingModel(), scenario.sample_rate)
+    result.timing = describe(timing or TimingModel(), scenario.sample_rate)
+    result.summary = summarize(result)
     return result
 
 

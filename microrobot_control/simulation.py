@@ -6,6 +6,7 @@ evaluate a design in well under a second and as the reference the node graph is 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -160,6 +161,10 @@ def simulate(
             f"duration {duration:g} s must exceed settle_time {scenario.settle_time:g} s"
         )
     n = int(round(duration / dt))
+    if not (math.isfinite(coast_time) and coast_time > 0.0):
+        raise TimingError(f"coast time must be a positive number of seconds, got {coast_time!r}")
+    if max_gap is not None and not (math.isfinite(max_gap) and max_gap > 0.0):
+        raise TimingError(f"max gap must be a positive number of seconds, got {max_gap!r}")
     if coast not in ("predict", "hold"):
         raise ValueError(f"coast must be 'predict' or 'hold', got {coast!r}")
     if timing is None:

@@ -158,7 +158,7 @@ class TimingModel:
 
     @property
     def nominal(self) -> bool:
-        """No latency, jitter, loss or stall, and a frame every physics step (if no rate)."""
+        """No latency, jitter, loss or stall (whatever the camera rate)."""
         return (
             self.latency_s == 0.0
             and self.jitter_s == 0.0
@@ -173,6 +173,10 @@ class TimingModel:
             return 1
         ratio = sample_rate / self.camera_rate_hz
         steps = round(ratio)
+        if steps > 10**7:
+            raise TimingError(
+                f"camera rate {self.camera_rate_hz:g} Hz: more than 10^7 physics steps a frame"
+            )
         if steps < 1 or abs(ratio - steps) > 1e-9 * ratio:
             raise TimingError(
                 f"camera rate {self.camera_rate_hz:g} Hz must divide the physics rate "

@@ -279,6 +279,8 @@ def test_same_seed_same_ground_truth_other_seed_other(lockstep_runs):
                 "2",
                 "--stall",
                 "1.5:0.2",
+                "--stall",  # the first frame lost: both start the estimate a frame before
+                "0:0.003",
             ],
         ),
         (
@@ -347,13 +349,16 @@ def test_lockstep_graph_is_the_simulation_under_the_timing_model(
     position = truth["position"][first]
 
     opts = dict(zip(timing[::2], timing[1::2], strict=True))
+    stalls = [
+        Stall.parse(v) for k, v in zip(timing[::2], timing[1::2], strict=True) if k == "--stall"
+    ]
     model = TimingModel(
         camera_rate_hz=camera_rate,
         latency_s=float(opts["--latency"]),
         jitter_s=float(opts["--jitter"]),
         drop_rate=float(opts["--drop-rate"]),
         drop_burst=int(opts.get("--drop-burst", 1)),
-        stalls=(Stall.parse(opts["--stall"]),),
+        stalls=tuple(stalls),
         seed=7,
     )
     _, p, v, a = synthetic_reference(duration_s=3.005, rate_hz=1000.0, seed=11)

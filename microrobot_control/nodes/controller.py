@@ -13,7 +13,8 @@ matched late lost them, and the held reference then depended on discovery timing
 before the reference's first sample holds that sample's position at rest, said in the log and
 counted in diagnostics (``held_before_reference``). On wall time it uses the latest of each,
 and commands zero gradient (with a diagnostics error) when an input is stale or non-finite,
-or when the estimate's latency (now minus its measurement's stamp) exceeds the delay the gains
+or when the estimate's latency (from its measurement's stamp to the instant the command acts:
+now plus ``actuation_latency``) exceeds the delay the gains
 are certified for (``certified_delay`` of the gains file, which ``microrobot verify`` checks
 against the sampled loop's delay margin; ``max_latency`` may only lower it). Otherwise the
 estimate is predicted from its stamp to the instant the command acts (now plus
@@ -193,6 +194,11 @@ class ControllerNode(Node):
         self.dt = gains.sample_period
         self.latency_ns = round(self.actuation_latency * 1e9)
         self.coast_ns = round(coast_time * 1e9)
+        if self.latency_ns >= self.coast_ns:
+            raise common.NodeConfigError(
+                f"parameter actuation_latency = {self.actuation_latency:g} s must be shorter "
+                f"than coast_time = {coast_time:g} s (a command would never act)"
+            )
         self.certified_delay = gains.certified_delay
         if max_latency > self.certified_delay + 1e-12:
             raise common.NodeConfigError(
@@ -384,15 +390,17 @@ class ControllerNode(Node):
         self.count["latency_p_max_ms"] = max(self.count["latency_p_max_ms"], latency * 1e-6)
         if not fault and latency > self.input_timeout * 1e9:
             fault, detail = "estimate stale", f"{latency * 1e-9:.4f} s"
-        if not fault and latency > self.max_latency_ns:
+        # The certificate covers the delay from the measurement to the coils acting.
+        to_act = latency + self.latency_ns
+        if not fault and to_act > self.max_latency_ns:
             self.count["late_estimates"] += 1
             fault = "latency beyond the certified delay"
-            detail = f"{latency * 1e-6:.2f} ms > {self.max_latency_ns * 1e-6:g} ms"
+            detail = f"{to_act * 1e-6:.2f} ms > {self.max_latency_ns * 1e-6:g} ms"
         if fault:
             self.zero(stamp, fault, detail)
             return
-        # The measurement stands for the time since the last one, but never for more than a
-        # period: no windup from frames that never came.
+        # The integral advances by one period per command whatever the time since the last one
+        # (frames skipped or lost add nothing: no windup from inputs that never came).
         dt = self.dt
         act = now + round(self.actuation_latency * 1e9)
         state = np.column_stack([p_hat, v_hat])
@@ -435,7 +443,8 @@ class ControllerNode(Node):
         self.count["zero_commands"] += 1
         self.publish(stamp, np.zeros(3))
         if not self.lockstep:
-            self.sent.record(self.get_clock().now().nanoseconds, np.zeros(3))
+            now = self.get_clock().now().nanoseconds
+            self.sent.record(now + round(self.actuation_latency * 1e9), np.zeros(3))
 
     def publish(self, stamp: int, u: np.ndarray) -> None:
         msg = common.vector3_stamped(stamp, u)

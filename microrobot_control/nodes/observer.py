@@ -9,11 +9,14 @@ The estimate is computed on the measurement's stamp for whatever interval passed
 last one (:class:`~microrobot_control.observer.TimedObserver`): exact prediction through the
 gradients as they acted, then the correction gain of that interval, stable for any gap; after
 more than ``max_gap`` without a measurement the position restarts at the measurement. On sim
-time (lock-step) the estimate for measurement k is computed once the applied gradient of step
-k-1 is known (it acted from stamp k-1), whatever order the two arrive in, so a run is
-reproducible bit for bit. On wall time each applied gradient acts from the instant it is
-received (on this node's clock, the stamps' clock on one host) until the next, and counts as
-zero once it is older than ``applied_gradient_timeout`` (the coil driver's own deadline).
+time (lock-step) the estimate for a measurement is computed once the applied gradient of the
+previous one is known (it acts from that stamp plus ``actuation_latency`` until the next or
+``coast_time`` after its stamp, as the lock-step plant applies it), whatever order the two
+arrive in, so a run is reproducible bit for bit. The gains must pass Theorem 1 and the
+certificate of every gap up to ``max_gap``. On wall time each applied gradient acts from the
+instant it is received (on this node's clock, the stamps' clock on one host) until the next,
+and counts as zero once it is older than ``applied_gradient_timeout`` (the coil driver's own
+deadline).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from ..certificates import observer_checks
+from ..certificates import gap_check, observer_checks
 from ..config import AXES
 from ..gains import observer_section
 from ..observer import TimedObserver
@@ -67,7 +70,7 @@ class ObserverNode(Node):
             "longest interval without a measurement [s] after which the estimate is still "
             "corrected; beyond it the position restarts at the measurement",
             low=1e-4,
-            high=10.0,
+            high=1.0,
         )
         latency = common.declare_float(
             self,
@@ -106,7 +109,13 @@ class ObserverNode(Node):
             lambda gains: (
                 c
                 for name, ax in zip(AXES, gains.axes, strict=True)
-                for c in observer_checks(name, ax, gains.a, gains.sample_period)
+                for c in [
+                    *observer_checks(name, ax, gains.a, gains.sample_period),
+                    # stable for every gap up to this node's max_gap, and the restart beyond
+                    gap_check(
+                        name, ax, gains.a, gains.sample_period, max(max_gap, gains.sample_period)
+                    ),
+                ]
             ),
             scenario_file,
         )
@@ -114,6 +123,11 @@ class ObserverNode(Node):
         common.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
         self.latency_ns = round(latency * 1e9)
         self.coast_ns = round(coast_time * 1e9)
+        if self.latency_ns >= self.coast_ns:
+            raise common.NodeConfigError(
+                f"parameter actuation_latency = {latency:g} s must be shorter than "
+                f"coast_time = {coast_time:g} s (a gradient would never act)"
+            )
         if max_gap < gains.sample_period:
             raise common.NodeConfigError(
                 f"parameter max_gap = {max_gap:g} s is shorter than the gains' sample period "

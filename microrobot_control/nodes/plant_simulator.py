@@ -61,6 +61,10 @@ from . import common
 from .raw_messages import CdrTemplate
 from .vessel_markers import phantom_markers
 
+#: Lock-step steps advanced in one go while no frame waits for its answer (a stall): a slice
+#: per 10 ms tick keeps the recorder's 1000-sample queues from overflowing.
+SLICE_STEPS = 200
+
 
 class PlantSimulator(Node):
     def __init__(self, **kwargs) -> None:
@@ -409,6 +413,9 @@ class PlantSimulator(Node):
             return
         if self.done:
             return
+        if not self.pending:
+            self.pump()  # a stretch without frames (a stall) goes on, a slice per tick
+            return
         if now - self.last_publish_wall > self.retry_period:
             # With the frames, the clock: a graph that waits (for a reference that has ended,
             # say) must see the time it waits at. Between clock_period ticks the clock would
@@ -433,7 +440,10 @@ class PlantSimulator(Node):
     def pump(self) -> None:
         """Lock-step: at each step, ``/clock`` (every ``clock_period``), the measurement of a
         frame exposed then, the ground truth; put answered gradients in force in order; advance
-        the physics up to the actuation instant of the oldest unanswered frame."""
+        the physics up to the actuation instant of the oldest unanswered frame, at most
+        ``SLICE_STEPS`` steps a call while no frame waits (the executor, and the recorder with
+        its queue of ground truth, get their turn during a stall)."""
+        free = 0
         while not self.done:
             stamp = self.k * self.dt_ns
             if self.arrived != self.k:  # the first time at this step
@@ -464,6 +474,10 @@ class PlantSimulator(Node):
                     return
             if self.pending and self.pending[0][1] < stamp + self.dt_ns:
                 return  # the oldest unanswered frame acts within this step: wait for it
+            if not self.pending:
+                free += 1
+                if free > SLICE_STEPS:
+                    return  # lockstep_tick goes on
             self.advance_through(stamp)
             if self.duration > 0.0 and self.k * self.dt_ns >= self.duration * 1e9:
                 self.publish_truth(self.k * self.dt_ns)
