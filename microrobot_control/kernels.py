@@ -419,6 +419,72 @@ def wall_contact(seg, wall, x, normal):
 SUMMARY_SIZE = 17
 
 
+def issue_command(
+    u,
+    sat,
+    u_limit,
+    applied,
+    summary,
+    timelines_switch,
+    timelines_deadline,
+    timelines_value,
+    timelines_state,
+    t_act,
+    t_truth,
+    deadline,
+):
+    """Put the command ``u`` (3,) on its way: clipped to the coils' limit ``u_limit`` into
+    ``applied``, counted in ``summary``, and recorded, until ``deadline`` [ns], in the
+    controller's timeline (ring 2, as commanded, from ``t_act``), the observer's (ring 1, as
+    applied, from ``t_act``) and the robot's (ring 0, as applied, from ``t_truth``). Returns 1
+    if it saturated, 0 if not, -1 if a timeline was full."""
+    any_sat = False
+    for i in range(3):
+        applied[i] = min(max(u[i], -u_limit), u_limit)
+        if abs(applied[i]) > summary[PEAK_U]:
+            summary[PEAK_U] = abs(applied[i])
+        any_sat = any_sat or sat[i] or applied[i] != u[i]
+    summary[COMMANDS] += 1.0
+    if any_sat:
+        summary[SAT_STEPS] += 1.0
+    ok = timeline_push_c(
+        timelines_switch[2],
+        timelines_deadline[2],
+        timelines_value[2],
+        timelines_state[2],
+        t_act,
+        deadline,
+        u,
+    )
+    ok = (
+        timeline_push_c(
+            timelines_switch[1],
+            timelines_deadline[1],
+            timelines_value[1],
+            timelines_state[1],
+            t_act,
+            deadline,
+            applied,
+        )
+        and ok
+    )
+    ok = (
+        timeline_push_c(
+            timelines_switch[0],
+            timelines_deadline[0],
+            timelines_value[0],
+            timelines_state[0],
+            t_truth,
+            deadline,
+            applied,
+        )
+        and ok
+    )
+    if not ok:
+        return -1
+    return 1 if any_sat else 0
+
+
 def reference_at(t, dt_ns, p_d, v_d, a_d, p_out, v_out, a_out):
     """The reference at ``t`` [ns], linear between the samples at ``k dt_ns`` (as the
     controller node interpolates between bag samples), held after the last."""
@@ -645,25 +711,23 @@ def _closed_loop(
                 u_bar,
                 sat,
             )
-            any_sat = False
-            for i in range(3):
-                applied[i] = min(max(u[i], -u_limit), u_limit)
-                if abs(applied[i]) > summary[PEAK_U]:
-                    summary[PEAK_U] = abs(applied[i])
-                any_sat = any_sat or sat[i] or applied[i] != u[i]
-            last_sat = any_sat
-            summary[COMMANDS] += 1.0
-            if any_sat:
-                summary[SAT_STEPS] += 1.0
-            deadline = t0 + coast_ns
-            ok = timeline_push_c(ctl_sw, ctl_dl, ctl_u, ctl_st, t_act, deadline, u)
-            ok = timeline_push_c(obs_sw, obs_dl, obs_u, obs_st, t_act, deadline, applied) and ok
-            ok = (
-                timeline_push_c(truth_sw, truth_dl, truth_u, truth_st, act_ns[f], deadline, applied)
-                and ok
+            status = issue_command_c(
+                u,
+                sat,
+                u_limit,
+                applied,
+                summary,
+                timelines_switch,
+                timelines_deadline,
+                timelines_value,
+                timelines_state,
+                t_act,
+                act_ns[f],
+                t0 + coast_ns,
             )
-            if not ok:
+            if status < 0:
                 return 1
+            last_sat = status == 1
             if k >= first:
                 est2 = 0.0
                 vest2 = 0.0
@@ -726,26 +790,24 @@ def _closed_loop(
                 u_bar,
                 sat,
             )
-            any_sat = False
-            for i in range(3):
-                applied[i] = min(max(u[i], -u_limit), u_limit)
-                if abs(applied[i]) > summary[PEAK_U]:
-                    summary[PEAK_U] = abs(applied[i])
-                any_sat = any_sat or sat[i] or applied[i] != u[i]
-            last_sat = any_sat
-            summary[COMMANDS] += 1.0
-            summary[COAST_COMMANDS] += 1.0
-            if any_sat:
-                summary[SAT_STEPS] += 1.0
-            deadline = t_meas + coast_ns
-            ok = timeline_push_c(ctl_sw, ctl_dl, ctl_u, ctl_st, t_act, deadline, u)
-            ok = timeline_push_c(obs_sw, obs_dl, obs_u, obs_st, t_act, deadline, applied) and ok
-            ok = (
-                timeline_push_c(truth_sw, truth_dl, truth_u, truth_st, act_ns[f], deadline, applied)
-                and ok
+            status = issue_command_c(
+                u,
+                sat,
+                u_limit,
+                applied,
+                summary,
+                timelines_switch,
+                timelines_deadline,
+                timelines_value,
+                timelines_state,
+                t_act,
+                act_ns[f],
+                t_meas + coast_ns,
             )
-            if not ok:
+            if status < 0:
                 return 1
+            last_sat = status == 1
+            summary[COAST_COMMANDS] += 1.0
         if log:
             timeline_at_c(truth_sw, truth_dl, truth_u, truth_st, t0, acting)
             for i in range(3):
@@ -826,4 +888,5 @@ timeline_prune_c = _compiled(timeline_prune)
 timeline_at_c = _compiled(timeline_at)
 timeline_propagate_c = _compiled(timeline_propagate)
 reference_at_c = _compiled(reference_at)
+issue_command_c = _compiled(issue_command)
 closed_loop = _compiled(_closed_loop)

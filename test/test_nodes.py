@@ -929,6 +929,9 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
                 Parameter("emulated_unplug_for", Parameter.Type.DOUBLE, 0.6),
                 Parameter("retry_period", Parameter.Type.DOUBLE, 0.1),
                 Parameter("duration", Parameter.Type.DOUBLE, 3.5),
+                # stream once this test's subscriptions matched, not while discovery runs
+                # (on a loaded machine it took seconds, and the poses counted below with it)
+                Parameter("min_subscribers", Parameter.Type.INTEGER, 1),
             ],
         )
     )

@@ -415,6 +415,39 @@ def verified_gains(
     return gains, scenario
 
 
+def declare_frame_timing(node: Node, what: str) -> tuple[float, float, float]:
+    """The frame timing parameters of the observer and the controller: ``actuation_latency``
+    [s] (the description is the node's ``what``), ``coast_time`` [s] and ``camera_rate`` [Hz],
+    validated (a latency past the coast time would never act)."""
+    from ..timing import DEFAULT_COAST_TIME
+
+    latency = declare_float(node, "actuation_latency", 0.0, what, low=0.0, high=1.0)
+    coast_time = declare_float(
+        node,
+        "coast_time",
+        DEFAULT_COAST_TIME,
+        "lock-step: a gradient acts at most this long after its measurement's stamp [s] (the "
+        "coils' deadline)",
+        low=1e-4,
+        high=10.0,
+    )
+    camera_rate = declare_float(
+        node,
+        "camera_rate",
+        0.0,
+        "frames per second of the camera; the gains must be for this period (0: the "
+        "scenario's sample rate)",
+        low=0.0,
+        high=1e6,
+    )
+    if round(latency * 1e9) >= round(coast_time * 1e9):
+        raise NodeConfigError(
+            f"parameter actuation_latency = {latency:g} s must be shorter than coast_time = "
+            f"{coast_time:g} s (a gradient would never act)"
+        )
+    return latency, coast_time, camera_rate
+
+
 def refuse_other_period(sample_period: float, camera_rate: float) -> None:
     """Raise NodeConfigError unless the gains' sample period is the camera's frame period."""
     if abs(sample_period * camera_rate - 1.0) > 1e-9:

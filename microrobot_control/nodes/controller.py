@@ -38,7 +38,6 @@ from ..config import AXES
 from ..controller import TrackingController
 from ..gains import controller_section
 from ..observer import InputTimeline
-from ..timing import DEFAULT_COAST_TIME
 from . import common
 
 
@@ -137,33 +136,11 @@ class ControllerNode(Node):
             low=0.0,
             high=1.0,
         )
-        self.actuation_latency = common.declare_float(
+        self.actuation_latency, coast_time, camera_rate = common.declare_frame_timing(
             self,
-            "actuation_latency",
-            0.0,
             "from the estimate to the coils acting [s], to which the estimate is predicted: "
             "lock-step, from the measurement's stamp (the plant's timing model latency); wall "
             "time, from publishing the command",
-            low=0.0,
-            high=1.0,
-        )
-        coast_time = common.declare_float(
-            self,
-            "coast_time",
-            DEFAULT_COAST_TIME,
-            "lock-step: a command acts at most this long after its measurement's stamp [s] "
-            "(the coils' deadline)",
-            low=1e-4,
-            high=10.0,
-        )
-        camera_rate = common.declare_float(
-            self,
-            "camera_rate",
-            0.0,
-            "frames per second of the camera; the gains must be for this period (0: the "
-            "scenario's sample rate)",
-            low=0.0,
-            high=1e6,
         )
         keys = []
         for a in AXES:
@@ -194,11 +171,6 @@ class ControllerNode(Node):
         self.dt = gains.sample_period
         self.latency_ns = round(self.actuation_latency * 1e9)
         self.coast_ns = round(coast_time * 1e9)
-        if self.latency_ns >= self.coast_ns:
-            raise common.NodeConfigError(
-                f"parameter actuation_latency = {self.actuation_latency:g} s must be shorter "
-                f"than coast_time = {coast_time:g} s (a command would never act)"
-            )
         self.certified_delay = gains.certified_delay
         if max_latency > self.certified_delay + 1e-12:
             raise common.NodeConfigError(

@@ -32,7 +32,7 @@ from ..certificates import gap_check, observer_checks
 from ..config import AXES
 from ..gains import observer_section
 from ..observer import TimedObserver
-from ..timing import DEFAULT_COAST_TIME, DEFAULT_MAX_GAP
+from ..timing import DEFAULT_MAX_GAP
 from . import common
 
 
@@ -72,32 +72,10 @@ class ObserverNode(Node):
             low=1e-4,
             high=1.0,
         )
-        latency = common.declare_float(
+        latency, coast_time, camera_rate = common.declare_frame_timing(
             self,
-            "actuation_latency",
-            0.0,
             "lock-step: an applied gradient acts from its measurement's stamp plus this [s] "
             "(the plant's timing model latency)",
-            low=0.0,
-            high=1.0,
-        )
-        coast_time = common.declare_float(
-            self,
-            "coast_time",
-            DEFAULT_COAST_TIME,
-            "lock-step: an applied gradient acts at most this long after its measurement's "
-            "stamp [s] (the coils' deadline)",
-            low=1e-4,
-            high=10.0,
-        )
-        camera_rate = common.declare_float(
-            self,
-            "camera_rate",
-            0.0,
-            "frames per second of the camera; the gains must be for this period (0: the "
-            "scenario's sample rate)",
-            low=0.0,
-            high=1e6,
         )
         keys = [(f"L_{a}", 2) for a in AXES] + [(f"mu_{a}", 0) for a in AXES]
         keys += [(f"Po_{a}", 4) for a in AXES] + [("a", 0), ("b", 0), ("sample_period", 0)]
@@ -123,11 +101,6 @@ class ObserverNode(Node):
         common.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
         self.latency_ns = round(latency * 1e9)
         self.coast_ns = round(coast_time * 1e9)
-        if self.latency_ns >= self.coast_ns:
-            raise common.NodeConfigError(
-                f"parameter actuation_latency = {latency:g} s must be shorter than "
-                f"coast_time = {coast_time:g} s (a gradient would never act)"
-            )
         if max_gap < gains.sample_period:
             raise common.NodeConfigError(
                 f"parameter max_gap = {max_gap:g} s is shorter than the gains' sample period "
