@@ -19,11 +19,18 @@ from microrobot_control.bags import read_session, synthetic_reference, write_ref
 REPO = Path(__file__).resolve().parent.parent
 
 
-def run_session(duration: float, *extra: str, rate_hz: float = 1000.0) -> tuple[Path, dict]:
-    """Run the graph on a fresh synthetic bag; return the output folder and its metrics."""
+def run_session(
+    duration: float, *extra: str, rate_hz: float = 1000.0, falcon: bool = False
+) -> tuple[Path, dict]:
+    """Run the graph on a fresh synthetic bag (or the emulated Falcon for ``duration`` whole
+    seconds); return the output folder and its metrics."""
     work = Path(tempfile.mkdtemp(prefix="microrobot-bench-"))
-    t_ns, p, v, a = synthetic_reference(duration_s=duration, rate_hz=rate_hz, seed=3)
-    write_reference_bag(work / "ref", t_ns, p, v, a)
+    if falcon:
+        source = ["--falcon", "--duration", str(max(5, round(duration)))]
+    else:
+        t_ns, p, v, a = synthetic_reference(duration_s=duration, rate_hz=rate_hz, seed=3)
+        write_reference_bag(work / "ref", t_ns, p, v, a)
+        source = ["--bag", str(work / "ref")]
     env = dict(os.environ)
     env.pop("ROS_LOCALHOST_ONLY", None)
     # Always on this host and in a domain of its own: a graph the user has running in their
@@ -32,8 +39,7 @@ def run_session(duration: float, *extra: str, rate_hz: float = 1000.0) -> tuple[
     env["ROS_DOMAIN_ID"] = str(random.randint(20, 200))
     cmd = [
         str(REPO / "scripts" / "run_graph"),
-        "--bag",
-        str(work / "ref"),
+        *source,
         "--out",
         str(work / "out"),
         *extra,
@@ -68,6 +74,7 @@ def plant_timing(out: Path) -> dict[str, float]:
         "latency_max_s": float(lat.max()) if lat.size else float("nan"),
     }
     numbers["target_rate_hz"] = float(record.get("target_rate_hz", float("nan")))
+    numbers["camera_rate_hz"] = float(record.get("camera_rate_hz", numbers["target_rate_hz"]))
     if "on_time" in record:
         ticks = record["on_time"] + record["late"]
         numbers["on_time_fraction"] = record["on_time"] / ticks if ticks else float("nan")

@@ -1,26 +1,38 @@
 #!/usr/bin/env python3
 """The whole graph in real time (benchmark: prints numbers).
 
-    .venv/bin/python benchmarks/graph_realtime.py [--duration S] [--executor lean|single|events]
-                                                  [--compose] [--floor-json F] [--json FILE]
+    .venv/bin/python benchmarks/graph_realtime.py [--rate HZ] [--duration S] [--compose]
+                                                  [--falcon] [--executor lean|single|events]
+                                                  [--floor-json F] [--json FILE]
 
-Runs scripts/run_graph --realtime (the plant on 1 kHz wall-clock deadlines) on a synthetic bag
-and reports what the plant measured itself (DIR/plant_latency.json): the achieved loop rate,
-the fraction of steps whose applied gradient arrived before the next step, the latency from
-publishing the measurement to receiving its applied gradient; its ratio to the DDS floor for
-the same number of middleware hops (four; two composed), from dds_floor.py (measured first
-unless --floor-json is given; floor_ratio_p99 divides by hops times the p99 of one hop, an upper
-bound of the floor's p99); and each process's CPU share (from its nodes' diagnostics).
+Runs scripts/run_graph --realtime (the plant on 1 kHz wall-clock deadlines, the camera at
+``--rate`` frames per second; default: the rate config/gains_realtime.yaml is for) on a
+synthetic bag, or with ``--falcon`` the emulated Falcon in the vessel phantom, and reports
+what the loop measured itself (DIR/plant_latency.json, not the recorder's receive times):
+the camera rate, the fraction of frames answered before the next frame (``on_time_fraction``)
+and answered at all, the latency from publishing a frame to receiving its applied gradient;
+its ratio to the DDS floor for the same number of middleware hops (four; two composed), from
+dds_floor.py (measured first unless --floor-json is given); each process's CPU share; the
+recorder's own lag (apart); and the tracking: ``rms_error_m`` of the live run against
+``lockstep_rms_error_m``, the same reference through the in-process loop at the same camera
+rate with the timing model fitted to the latency just measured (latency = its p50, jitter =
+p99 - p50; coasting on the last command, as the nodes do), ``wall_contacts`` and ``runaway``.
 """
 
 from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 # run_session starts the graph with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random domain
 # of its own.
 from _common import machine
-from _graph import cpu_per_node, emit, plant_timing, run_session
+from _graph import REPO, cpu_per_node, emit, plant_timing, run_session
+
+from microrobot_control.metrics import RUNAWAY_M
+
+PHANTOM = REPO / "config" / "vessel_phantom.yaml"
 
 #: One-way middleware hops from the measurement to the applied gradient back at the plant:
 #: measured_position -> observer -> controller -> coil_driver -> plant; composed (the chain
@@ -58,9 +70,61 @@ def _floor(path: str | None, executor: str) -> dict:
     return json.loads(out.read_text())
 
 
+def lockstep_rms(out, timing: dict, *, phantom: bool) -> dict:
+    """The recorded reference through the in-process loop (the lock-step graph's model) at the
+    session's camera rate, latency p50 and jitter p99 - p50 of the live run, coasting on the
+    last command."""
+    from microrobot_control.bags import read_session
+    from microrobot_control.config import config_path, load_robot, load_scenario
+    from microrobot_control.gains import read_gains
+    from microrobot_control.simulation import simulate
+    from microrobot_control.timing import TimingModel
+    from microrobot_control.vessel import load_phantom
+
+    session = read_session(out / "bag", require=("reference", "ground_truth"))
+    scenario = load_scenario(config_path("scenario_paper.yaml"))
+    gains_file = sorted(out.glob("gains_*hz.yaml")) or [config_path("gains_realtime.yaml")]
+    gains = read_gains(gains_file[0])
+    ref, t0 = session.reference, session.ground_truth.stamp_ns[0]
+    duration = (session.ground_truth.stamp_ns[-1] - t0) * 1e-9
+    t = t0 + np.arange(int(round(duration / scenario.dt))) * round(scenario.dt * 1e9)
+    samples = tuple(
+        np.column_stack([np.interp(t, ref.stamp_ns, ref[name][:, i]) for i in range(3)])
+        for name in ("p", "v", "a")
+    )
+    p50 = float(timing["latency_p50_s"])
+    model = TimingModel(
+        camera_rate_hz=timing["camera_rate_hz"],
+        latency_s=p50,
+        jitter_s=max(float(timing["latency_p99_s"]) - p50, 0.0),
+    )
+    result = simulate(
+        load_robot(config_path("robot.yaml")),
+        scenario,
+        gains,
+        duration=duration,
+        reference_samples=samples,
+        phantom=load_phantom(PHANTOM) if phantom else None,
+        timing=model,
+        coast="hold",
+        logs=False,
+    )
+    m = result.metrics
+    return {
+        "rms_error_m": m.rms_error_m,
+        "wall_contacts": result.wall.wall_contacts if result.wall is not None else 0,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=10.0, help="seconds")
+    parser.add_argument(
+        "--rate", type=float, default=None, help="camera frames per second (default: the gains')"
+    )
+    parser.add_argument(
+        "--falcon", action="store_true", help="the emulated Falcon in the phantom, not a bag"
+    )
     parser.add_argument("--executor", default="lean", choices=("lean", "single", "events"))
     parser.add_argument("--json", default=None)
     parser.add_argument(
@@ -76,22 +140,23 @@ def main() -> int:
     )
     args = parser.parse_args()
     floor = _floor(args.floor_json, args.executor)
-    out, metrics = run_session(
-        args.duration,
-        "--realtime",
-        "--executor",
-        args.executor,
-        *(["--compose"] if args.compose else []),
-    )
+    extra = ["--realtime", "--executor", args.executor]
+    extra += ["--compose"] if args.compose else []
+    extra += ["--camera-rate", f"{args.rate:g}"] if args.rate else []
+    extra += ["--phantom", str(PHANTOM)] if args.falcon else []
+    out, metrics = run_session(args.duration, *extra, falcon=args.falcon)
     timing = plant_timing(out)
+    lockstep = lockstep_rms(out, timing, phantom=args.falcon)
     hops = COMPOSED_HOPS if args.compose else CHAIN_HOPS
     emit(
         {
             "machine": machine(),
             "executor": args.executor,
             "composed": args.compose,
-            "target_rate_hz": timing["target_rate_hz"],
-            "rate_hz": timing["rate_hz"],
+            "falcon": args.falcon,
+            "rate_hz": timing["camera_rate_hz"],
+            "physics_rate_hz": timing["target_rate_hz"],
+            "frame_rate_hz": timing["rate_hz"],
             "steps": timing["steps"],
             "measurements": timing["measurements"],
             "on_time_fraction": timing["on_time_fraction"],
@@ -107,7 +172,14 @@ def main() -> int:
             "floor_ratio": timing["latency_p50_s"] / (hops * floor["hop_p50_s"]),
             "floor_ratio_p99": timing["latency_p99_s"] / (hops * floor["hop_p99_s"]),
             **{f"cpu_{name}": share for name, share in cpu_per_node(out).items()},
+            "recorder_lag_p99_s": metrics.get("recorder_lag_p99_s"),
+            "recorder_lag_max_s": metrics.get("recorder_lag_max_s"),
             "rms_error_m": metrics["rms_error_m"],
+            "lockstep_rms_error_m": lockstep["rms_error_m"],
+            "rms_ratio": metrics["rms_error_m"] / lockstep["rms_error_m"],
+            "wall_contacts": (metrics.get("wall") or {}).get("wall_contacts", 0),
+            "lockstep_wall_contacts": lockstep["wall_contacts"],
+            "runaway": bool(metrics["max_error_m"] > RUNAWAY_M),
         },
         args.json,
     )

@@ -14,7 +14,8 @@ plant_simulator:
     retry_period: 0.25      # [s] wall, lock-step: republish an unanswered step
     clock_period: 0.01      # [s] sim, lock-step: /clock every 10 steps (0: every step)
     gradient_timeout: 0.02  # [s] real time: an older applied gradient counts as zero
-    # Timing model, lock-step only (run_graph --camera-rate, --latency, ... set these):
+    # Timing model (run_graph --camera-rate, --latency, ... set these); all but the camera
+    # rate are lock-step only (real time has the graph's own timing):
     camera_rate: 0.0        # [Hz] frames per second, dividing the sample rate (0: every step)
     latency: 0.0            # [s] exposure to actuation
     jitter: 0.0             # [s] extra latency, uniform in [0, jitter]

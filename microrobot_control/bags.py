@@ -433,8 +433,10 @@ def _parse_odometry(buf: bytes) -> tuple[int, tuple[float, ...]]:
     return stamp, position + linear
 
 
-def _parse_reference(buf: bytes) -> tuple[int, tuple[float, ...]]:
-    """MultiDOFJointTrajectory: stamp and (p, v, a) of points[0]; v, a zero when absent."""
+def parse_reference(buf: bytes) -> tuple[int, tuple[float, ...]]:
+    """MultiDOFJointTrajectory in CDR: stamp [ns] and (p, v, a) of points[0], 9 floats; v, a
+    zero when absent. ValueError when it has no point or transform, struct.error when it is
+    truncated."""
     c = _Cdr(buf)
     stamp = c.header()
     for _ in range(c.u32()):  # joint_names
@@ -484,6 +486,19 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
         yield reader
     finally:
         reader.close()
+
+
+def read_custom_data(path: str | Path) -> dict[str, str]:
+    """``custom_data`` of a bag's ``metadata.yaml`` (empty when it has none or is unreadable:
+    it is provenance, not data)."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((Path(path) / "metadata.yaml").read_text(encoding="utf-8"))
+        data = meta["rosbag2_bagfile_information"].get("custom_data") or {}
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return {}
+    return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
 
 
 def find_topic(topics: Iterable[str], name: str) -> str | None:
@@ -603,7 +618,7 @@ def read_reference(path: str | Path) -> ReferenceTrack:
         if topic is None:
             have = ", ".join(sorted(reader.topics)) or "none"
             raise BagError(f"{path}: no reference topic (topics: {have})")
-        t, _, data = _read_topics(reader, path, {topic: (_parse_reference, 9)})[topic]
+        t, _, data = _read_topics(reader, path, {topic: (parse_reference, 9)})[topic]
     _check_track(path, topic, t, data)
     return ReferenceTrack(t, data[:, 0:3], data[:, 3:6], data[:, 6:9], topic)
 
@@ -744,7 +759,7 @@ _SESSION_TOPICS: dict[str, tuple[str, Any, tuple[str, ...]]] = {
     "ground_truth": (ODOMETRY_TYPE, _parse_odometry, ("position", "velocity")),
     "state_estimate": (ODOMETRY_TYPE, _parse_odometry, ("position", "velocity")),
     "measured_position": (POINT_TYPE, _parse_point, ("position",)),
-    "reference": (REFERENCE_TYPE, _parse_reference, ("p", "v", "a")),
+    "reference": (REFERENCE_TYPE, parse_reference, ("p", "v", "a")),
     "gradient_command": (VECTOR_TYPE, _parse_point, ("vector",)),
     "applied_gradient": (VECTOR_TYPE, _parse_point, ("vector",)),
     "clock": (CLOCK_TYPE, _parse_clock, ()),
@@ -775,6 +790,8 @@ class Session:
     applied_gradient: Series
     clock: Series
     diagnostics: tuple[DiagnosticsRecord, ...]
+    #: ``custom_data`` of ``metadata.yaml`` (the recorder's ``log_time_is``, its lag, ...)
+    custom_data: Mapping[str, str] = field(default_factory=dict)
 
     def require(self, *names: str) -> None:
         """Raise :class:`BagError` naming the first of ``names`` with no messages."""
@@ -856,7 +873,9 @@ def read_session(path: str | Path, *, require: Sequence[str] = ()) -> Session:
             series[name] = Series(topic, stamps, logs, fields)
         topic = _topic_of_type(reader, path, "diagnostics", DIAGNOSTICS_TYPE)
         diagnostics = _read_diagnostics(reader, topic) if topic is not None else ()
-    session = Session(path, topics, counts, diagnostics=diagnostics, **series)
+    session = Session(
+        path, topics, counts, diagnostics=diagnostics, custom_data=read_custom_data(path), **series
+    )
     session.require(*require)
     return session
 

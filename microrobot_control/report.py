@@ -4,8 +4,11 @@ Topics are aligned by header stamp, which every message of the chain inherits fr
 measurement it descends from: the reference is interpolated (linearly) at the ground-truth
 stamps, the ground truth at the estimate stamps, and the gradient command and the applied
 gradient are paired on equal stamps. The latency from measurement to actuation is, per stamp,
-the log time (the recorder's wall-clock receive time) of ``applied_gradient`` minus that of
-``measured_position``.
+the log time of ``applied_gradient`` minus that of ``measured_position``: in a bag of this
+project's recorder the log time is the publisher's DDS source timestamp, so this is the loop's
+own latency (the recorder's lag, which it stores in ``custom_data``, is reported apart). In a
+bag whose log times are receive times (``log_time_is: receive``, or another recorder) the
+figure includes the recorder's lag, and the report says so.
 
 Tracking and estimation errors count from ``settle`` seconds after the first ground truth on
 (as :func:`microrobot_control.metrics.tracking_metrics` does); the gradient peak, the
@@ -62,6 +65,11 @@ class SessionMetrics:
         Measurement-to-applied-gradient latency percentiles (wall clock).
     latency_samples : int
         Stamps present on both ``measured_position`` and ``applied_gradient``.
+    latency_clock : str
+        ``source`` (the publishers' send times: the loop's latency) or ``receive`` (the
+        recorder's receive times: the loop's latency plus the recorder's lag).
+    recorder_lag_p50_s, recorder_lag_p99_s, recorder_lag_max_s : float or None
+        How far behind the publishers the recorder received (from the bag's custom data).
     steps : int
         Distinct ground-truth stamps (plant steps).
     duration_s : float
@@ -92,6 +100,10 @@ class SessionMetrics:
     latency_p99_s: float
     latency_max_s: float
     latency_samples: int
+    latency_clock: str
+    recorder_lag_p50_s: float | None
+    recorder_lag_p99_s: float | None
+    recorder_lag_max_s: float | None
     steps: int
     duration_s: float
     settle_time_s: float
@@ -145,6 +157,13 @@ def _unique(stamps: np.ndarray, *values: np.ndarray) -> tuple[np.ndarray, ...]:
 def _interp(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     """Column-wise linear interpolation of fp (m, 3) at x (n,)."""
     return np.column_stack([np.interp(x, xp, fp[:, i]) for i in range(fp.shape[1])])
+
+
+def _float_or_none(text: str | None) -> float | None:
+    try:
+        return float(text) if text is not None else None
+    except ValueError:
+        return None
 
 
 def _rms(x: np.ndarray) -> float:
@@ -274,6 +293,7 @@ def analyze(
     if len(i_meas) == 0:
         raise BagError(f"{where}: measured_position and applied_gradient share no stamp")
     latency = (app_log[i_app2] - meas_log[i_meas]).astype(float) * 1e-9
+    custom = session.custom_data
 
     metrics = SessionMetrics(
         rms_error_m=_rms(dist),
@@ -290,6 +310,10 @@ def analyze(
         latency_p99_s=float(np.percentile(latency, 99)),
         latency_max_s=float(latency.max()),
         latency_samples=len(latency),
+        latency_clock=("source" if custom.get("log_time_is") == "source" else "receive"),
+        recorder_lag_p50_s=_float_or_none(custom.get("recorder_lag_p50_s")),
+        recorder_lag_p99_s=_float_or_none(custom.get("recorder_lag_p99_s")),
+        recorder_lag_max_s=_float_or_none(custom.get("recorder_lag_max_s")),
         steps=len(gt_ns),
         duration_s=float(gt_ns[-1] - gt_ns[0]) * 1e-9,
         settle_time_s=float(settle_s),
@@ -402,6 +426,11 @@ def format_report(report: SessionReport) -> str:
     """The metrics table printed by ``microrobot report``."""
     m = report.metrics
     limit = f" (limit {m.u_max_Tpm:.5g})" if m.u_max_Tpm is not None else ""
+    clock = (
+        "the publishers' send times"
+        if m.latency_clock == "source"
+        else "the recorder's receive times: includes its lag"
+    )
     lines = [
         f"session {report.path}: {m.steps} steps, {m.duration_s:.3f} s of simulated time",
         f"  after {m.settle_time_s:g} s:",
@@ -414,10 +443,16 @@ def format_report(report: SessionReport) -> str:
         f"{m.rms_velocity_estimation_error_mps * 1e3:.4f} mm/s (velocity)",
         f"  whole run: peak |u| {m.peak_gradient_Tpm:.5g} T/m{limit}, saturated "
         f"{m.saturated_fraction * 100:.3f} % of steps ({m.saturated_steps} of {m.paired_steps})",
-        f"  latency measured_position -> applied_gradient (wall clock, {m.latency_samples} "
+        f"  latency measured_position -> applied_gradient ({clock}, {m.latency_samples} "
         f"steps): p50 {_ms(m.latency_p50_s)}, p99 {_ms(m.latency_p99_s)}, "
         f"max {_ms(m.latency_max_s)}",
     ]
+    if m.recorder_lag_max_s is not None:
+        lines.append(
+            f"  recorder lag (its receive minus the publishers' send times, not the loop's): "
+            f"p50 {_ms(m.recorder_lag_p50_s)}, p99 {_ms(m.recorder_lag_p99_s)}, "
+            f"max {_ms(m.recorder_lag_max_s)}"
+        )
     if m.coils is not None:
         c = m.coils
         lines.append(

@@ -19,6 +19,7 @@ import yaml
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -255,6 +256,38 @@ def test_player_rejects_bad_parameters(ctx, tmp_path: Path) -> None:
             BagPlayer(context=ctx, parameter_overrides=overrides)
 
 
+def test_drain_takes_what_the_subscriptions_hold_after_a_stop(ctx, tmp_path: Path) -> None:
+    # What run() does on SIGINT before closing the bag: samples already delivered (acked, in
+    # the reader's history) but not yet taken are written, none lost.
+    recorder = BagRecorder(
+        context=ctx,
+        parameter_overrides=[
+            Parameter("out", value=str(tmp_path / "rec")),
+            Parameter("topics", value=["measured_position"]),
+        ],
+    )
+    source = Node("source", context=ctx)
+    pub = source.create_publisher(PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(recorder)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() >= 1)
+        n = 300
+        for k in range(n):
+            msg = PointStamped()
+            msg.header.stamp = common.ns_to_stamp(1_000_000 * (k + 1))
+            pub.publish(msg)
+        assert pub.wait_for_all_acked(Duration(seconds=10))
+        assert recorder.received == 0  # nothing taken yet: the executor did not spin
+        assert common.drain(executor, [recorder], timeout_s=20.0) == n
+        assert recorder.received == n
+    finally:
+        executor.shutdown()
+        recorder.close()
+        recorder.destroy_node()
+        source.destroy_node()
+
+
 def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
     out = tmp_path / "rec"
     topics = ["measured_position", "ground_truth", "/clock", "reference", "gradient_command"]
@@ -282,13 +315,16 @@ def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
             ),
         )
         before = time.time_ns()
+        sent: list[tuple[int, int]] = []  # around each measurement's publish, wall clock
         for k in range(n):
             ns = 1_000_000 * k
             stamp = common.ns_to_stamp(ns)
             meas = PointStamped()
             meas.header.stamp = stamp
             meas.point.x = k * 1e-6
+            t_before = time.time_ns()
             meas_pub.publish(meas)
+            sent.append((t_before, time.time_ns()))
             truth = Odometry()
             truth.header.stamp = stamp
             truth.pose.pose.position.y = -k * 1e-6
@@ -324,7 +360,13 @@ def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
     assert session.clock.stamp_ns.tolist() == [1_000_000 * k for k in range(n)]
     for series in (session.measured_position, session.ground_truth, session.clock):
         logs = series.log_ns
-        assert before <= logs.min() and logs.max() <= after  # wall-clock receive times
+        assert before <= logs.min() and logs.max() <= after
+    # the log time is the publisher's send time (DDS source timestamp), not the receive time
+    for log, (t_before, t_after) in zip(session.measured_position.log_ns, sent, strict=True):
+        assert t_before <= log <= t_after
+    assert session.custom_data["log_time_is"] == "source"
+    lag = [float(session.custom_data[f"recorder_lag_{q}_s"]) for q in ("p50", "p99", "max")]
+    assert 0.0 <= lag[0] <= lag[1] <= lag[2] <= (after - before) * 1e-9
     meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["storage_identifier"] == "mcap"
     assert meta["message_count"] == 3 * n

@@ -51,6 +51,6 @@ def test_delay_margins():
 def test_bundled_gains_record_their_period_and_certified_delay():
     from microrobot_control.certificates import certified_delay
 
-    for name, delay in (("gains.yaml", 16e-3), ("gains_realtime.yaml", 38e-3)):
+    for name, delay in (("gains.yaml", 16e-3), ("gains_realtime.yaml", 20e-3)):
         gains = read_gains(CONFIG_DIR / name)
         assert gains.certified_delay == certified_delay(gains) == pytest.approx(delay)

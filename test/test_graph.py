@@ -24,6 +24,8 @@ from microrobot_control.bags import (
     write_reference_bag,
 )
 from microrobot_control.config import CONFIG_DIR, load_robot
+from microrobot_control.gains import read_gains
+from microrobot_control.metrics import RUNAWAY_M
 
 REPO = Path(__file__).resolve().parent.parent
 RUN_GRAPH = REPO / "scripts" / "run_graph"
@@ -343,7 +345,9 @@ def test_lockstep_graph_is_the_simulation_under_the_timing_model(
         gains_file,
         *timing,
     )
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    # A hostile timing may lose the robot: run_graph then says so and exits 3 (checked below
+    # against the simulation's own verdict); the bag is complete either way.
+    assert proc.returncode in (0, 3), proc.stdout[-2000:] + proc.stderr[-2000:]
     truth = read_session(tmp_path / "t" / "bag", require=["ground_truth"]).ground_truth
     stamps, first = np.unique(truth.stamp_ns, return_index=True)
     position = truth["position"][first]
@@ -380,6 +384,10 @@ def test_lockstep_graph_is_the_simulation_under_the_timing_model(
     np.testing.assert_allclose(position[keep], sim.position[k[keep]], rtol=0, atol=1e-12)
     # and the timing model did act: frames were lost and the robot left the reference
     assert sim.gradient.std() > 0
+    metrics = json.loads((tmp_path / "t" / "metrics.json").read_text())
+    ran_away = metrics["max_error_m"] > RUNAWAY_M
+    assert proc.returncode == (3 if ran_away else 0)
+    assert ("the robot ran away" in proc.stderr) == ran_away
 
 
 def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
@@ -392,9 +400,12 @@ def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     assert np.isfinite(metrics["latency_p50_s"]) and metrics["latency_p50_s"] > 0.0
     session = read_session(tmp_path / "rt" / "bag")
     stamps = session.measured_position.stamp_ns
-    assert len(stamps) > 1000
-    # wall-clock stamps, at a sample period of about 1 ms on average
-    assert 0.5e6 < np.median(np.diff(stamps)) < 5e6
+    # wall-clock stamps of the camera's exposures: on its grid (the rate the real-time gains
+    # are for, run_graph's default), a frame the late plant loop passed over missing
+    frame_ns = round(read_gains(CONFIG_DIR / "gains_realtime.yaml").sample_period * 1e9)
+    assert len(stamps) > 2.0e9 / frame_ns
+    assert np.all(np.diff(stamps) % frame_ns == 0) and np.all(np.diff(stamps) > 0)
+    assert np.median(np.diff(stamps)) == frame_ns
     # the loop is closed and stamps travel the chain: applied gradients carry the stamps of the
     # measurements they answer (the watchdog's and the shutdown zero aside). How many of the
     # measurements get an answer before the next one depends on the load; many must.
@@ -405,10 +416,11 @@ def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     # the robot moved with the reference (the plant steps with the applied gradients)
     moved = np.abs(session.ground_truth["position"][-1] - session.ground_truth["position"][0])
     assert moved.max() > 20e-6
-    # the plant's own record counts every tick after the first as on time or late
+    # the plant's own record counts every frame interval that ended as on time or late
     record = json.loads((tmp_path / "rt" / "plant_latency.json").read_text())
     assert record["mode"] == "realtime"
-    assert record["on_time"] + record["late"] == record["steps"]
+    assert record["camera_rate_hz"] == pytest.approx(1e9 / frame_ns)
+    assert record["on_time"] + record["late"] == record["steps"] // (frame_ns // 1_000_000)
     assert len(record["latencies_s"]) >= 100 and min(record["latencies_s"]) > 0
 
 
@@ -430,10 +442,12 @@ def test_falcon_session_through_the_whole_graph(tmp_path):
     ref = session.reference.stamp_ns
     # Streamed through the whole session, in order. How fast is the machine's business (about
     # 1 kHz when quiet, 183 Hz in one run beside two busy processes and a second graph): no
-    # rate is asserted, but no second of the session went without a reference sample.
+    # rate is asserted, but no second of the session went without a reference sample, and the
+    # bag has the session to its end (the recorder takes what it still holds before closing:
+    # in CI it once lagged 6 s behind and lost them).
     assert np.all(np.diff(ref) > 0)
     seconds = (ref - ref[0]) // 1_000_000_000
-    assert (ref[-1] - ref[0]) * 1e-9 > 10.0
+    assert (ref[-1] - ref[0]) * 1e-9 > 15.0 - 1.0
     assert np.array_equal(np.unique(seconds), np.arange(seconds[-1] + 1))
     assert any(t.endswith("falcon/pose") and n > 50 for t, n in session.counts.items())
     # The loop closed: most applied gradients answer recorded measurements by their stamps

@@ -809,6 +809,46 @@ def test_plant_realtime_world_keeps_wall_time_and_answers_count(
     assert len(answered) >= 20
 
 
+def test_plant_realtime_camera_exposes_a_frame_every_period(graph: Graph, tmp_path: Path) -> None:
+    """Real time with a 100 Hz camera: the physics steps at 1 kHz, frames (measurement and
+    truth) go out every 10 ms on the step grid, and every frame interval that ended is on time
+    (answered before the next exposure) or late."""
+    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION, common.LATEST_QOS)
+    truths = graph.inbox(Odometry, common.GROUND_TRUTH, common.LATEST_QOS)
+    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
+    latency_file = tmp_path / "latency.json"
+    node = graph.add(
+        plant_node(
+            graph,
+            Parameter("mode", Parameter.Type.STRING, "realtime"),
+            Parameter("camera_rate", Parameter.Type.DOUBLE, 100.0),
+            Parameter("latency_file", Parameter.Type.STRING, str(latency_file)),
+        )
+    )
+    graph.matched(applied)
+    answered: set[int] = set()
+
+    def answer_all() -> bool:
+        for m in list(measurements):
+            stamp = stamp_ns(m)
+            if stamp not in answered:
+                answered.add(stamp)
+                applied.publish(vector_msg(stamp, np.zeros(3)))
+        return node.k >= 500
+
+    assert graph.spin_until(answer_all, timeout=10.0)
+    graph.spin_until(lambda: len(node.all_latencies) >= len(answered), timeout=5.0)
+    node.on_shutdown()
+    stamps = np.array([stamp_ns(m) for m in measurements])
+    assert len(stamps) >= 20
+    assert np.all((stamps - node.t0_ns) % (10 * MS) == 0) and np.all(np.diff(stamps) > 0)
+    assert {stamp_ns(t) for t in truths} <= set((node.t0_ns + 10 * MS * np.arange(node.k)).tolist())
+    record = json.loads(latency_file.read_text())
+    assert record["camera_rate_hz"] == 100.0
+    assert record["on_time"] + record["late"] == node.k // 10
+    assert record["measurements"] == node.published <= node.k // 10 + 1
+
+
 def test_plant_in_the_phantom_latches_markers_and_holds_the_wall(graph: Graph, scenario) -> None:
     phantom = load_phantom(CONFIG / "vessel_phantom.yaml")
     truths = graph.inbox(Odometry, common.GROUND_TRUTH)

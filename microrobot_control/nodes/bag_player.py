@@ -180,6 +180,7 @@ class BagPlayer(Node):
         self.sent = dict.fromkeys(self.counts, 0)
         self.clock_ns: int | None = None
         self.finished_at: float | None = None  # time.monotonic() when the replay ended
+        self.flush_s = 10.0  # as the Falcon node: a recorder niced under load lags seconds
         self.wall_start_ns: int | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == "sim":

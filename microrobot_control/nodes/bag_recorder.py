@@ -11,16 +11,22 @@ them at its first message (reliability and durability; discovery does not carry 
 depth, which are then stored as unknown and 0, as ``ros2 bag record`` does), or the profile
 of the design above for a topic that never had a message.
 
-Log time = wall-clock receive time. In lock-step the simulated clock stands still while a
-step travels plant -> observer -> controller -> coil driver, so sim-time stamps cannot tell
-how long that took; the wall-clock time at which each message reached the recorder can, and
-``microrobot report`` takes the measurement-to-actuation latency from it (log time of
-``applied_gradient`` minus log time of ``measured_position`` of the same stamp). The time
-used is the middleware's receive timestamp (``received_timestamp`` of the message info: the
-system clock when DDS received the sample, as ``ros2 bag record`` uses since Jazzy), which
-does not include the time the sample then waited for this Python callback; when the RMW does
-not give one, or under ``MICROROBOT_EXECUTOR=events`` (rclpy's EventsExecutor fails on
-callbacks that take the message info), it is ``time.time_ns()`` in the callback.
+Log time = the DDS source timestamp (``source_timestamp`` of the message info: the publisher's
+system clock when it published). In lock-step the simulated clock stands still while a step
+travels plant -> observer -> controller -> coil driver, so sim-time stamps cannot tell how long
+that took; the publishers' wall-clock send times can, and ``microrobot report`` takes the
+measurement-to-actuation latency from them (log time of ``applied_gradient`` minus log time of
+``measured_position`` of the same stamp): the loop's own timestamps, whatever the recorder's
+lag. Receive times measured the recorder instead (at nice 10 under load it lagged by seconds,
+and a transient-local history matched late arrived in one burst). The recorder's own lag,
+receive minus source time, is summarised in the bag's ``custom_data``
+(``recorder_lag_{p50,p99,max}_s``, ``recorder_lag_max_topic``). Where the executor gives no
+message info (``MICROROBOT_EXECUTOR=events``: rclpy's EventsExecutor fails on callbacks that
+take it) the log time is ``time.time_ns()`` in the callback and ``log_time_is: receive`` says
+so.
+
+On SIGINT/SIGTERM the recorder first takes what its subscriptions already hold (until nothing
+new came for 0.3 s, 8 s at most: :func:`common.drain`), then closes the bag.
 
 **Gate** (``gate_topic``, ``gate_after``): the recorder subscribes to ``gate_topic`` last, once
 each topic of ``gate_after`` has a matched publisher (or after ``gate_timeout`` of wall time,
@@ -43,9 +49,11 @@ import importlib
 import os
 import sys
 import time
+from array import array
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
 from rclpy.exceptions import ParameterException
@@ -141,6 +149,36 @@ def _contract_name(topic: str) -> str | None:
     return None
 
 
+class RecorderLag:
+    """How far behind the publishers the recorder received: receive minus source time.
+
+    The loop's latency is read from the source times in the bag; this is the recorder's own
+    lag, reported apart (at nice 10 under load it reached seconds while the loop's stayed
+    under 40 ms).
+    """
+
+    def __init__(self) -> None:
+        self.lags_ns = array("q")
+        self.worst: tuple[int, str] = (0, "")
+
+    def add(self, name: str, lag_ns: int) -> None:
+        self.lags_ns.append(lag_ns)
+        if lag_ns > self.worst[0]:
+            self.worst = (lag_ns, name)
+
+    def summary(self) -> dict[str, str]:
+        """``recorder_lag_{p50,p99,max}_s`` and the topic of the max; empty if none."""
+        if not self.lags_ns:
+            return {}
+        lag = np.frombuffer(self.lags_ns, dtype=np.int64) * 1e-9
+        return {
+            "recorder_lag_p50_s": f"{np.percentile(lag, 50):.6f}",
+            "recorder_lag_p99_s": f"{np.percentile(lag, 99):.6f}",
+            "recorder_lag_max_s": f"{lag.max():.6f}",
+            "recorder_lag_max_topic": self.worst[1],
+        }
+
+
 class BagRecorder(Node):
     """See the module docstring. ``kwargs`` go to :class:`rclpy.node.Node`."""
 
@@ -215,13 +253,18 @@ class BagRecorder(Node):
                 compress=True,
                 custom_data={
                     "recorder": "microrobot_control bag_recorder",
-                    "log_time": "wall-clock receive time (system clock, ns since the epoch)",
+                    "log_time": "DDS source timestamp: the publisher's system clock when it "
+                    "published (ns since the epoch); the receive time where the executor "
+                    "gives no message info (see log_time_is)",
                 },
             )
         except bags.BagError as exc:
             raise common.NodeConfigError(str(exc)) from None
         self.out = out
         self.started = time.monotonic()
+        self.lag = RecorderLag()
+        self.log_is_receive = False
+        self.drain_s = 8.0  # run_graph waits 10 s for a SIGINTed node
         self.counts: dict[str, int] = {}
         self.subs: dict[str, Any] = {}
         self.resolved: dict[str, str] = {}  # contract name -> topic name in the bag
@@ -262,11 +305,27 @@ class BagRecorder(Node):
         self.get_logger().info(f"every writer matched: recording {self.gate} too")
 
     # -- recording ---------------------------------------------------------------------------
+    @property
+    def received(self) -> int:
+        """Messages written so far (what :func:`common.drain` watches)."""
+        return sum(self.counts.values())
+
     def on_message(self, name: str, data: bytes, info: dict[str, Any] | None) -> None:
-        received = info.get("received_timestamp") if info else None
-        self._write(name, data, int(received) if received else time.time_ns())
+        # The log time is the publisher's: the loop's own clock, whatever the recorder's lag
+        # (a transient-local history received in one burst keeps its send times). The lag is
+        # kept apart, for the report.
+        source = int(info.get("source_timestamp") or 0) if info else 0
+        received = int(info.get("received_timestamp") or 0) if info else 0
+        if not received:
+            received = time.time_ns()
+        if source:
+            self.lag.add(name, received - source)
+            self._write(name, data, source)
+        else:
+            self._write(name, data, received)
 
     def on_message_no_info(self, name: str, data: bytes) -> None:
+        self.log_is_receive = True
         self._write(name, data, time.time_ns())
 
     def _write(self, name: str, data: bytes, log_ns: int) -> None:
@@ -302,6 +361,9 @@ class BagRecorder(Node):
         # it would record them).
         writer.set_custom_data("recorder_cpu_s", f"{time.process_time():.4f}")
         writer.set_custom_data("recorder_wall_s", f"{time.monotonic() - self.started:.4f}")
+        writer.set_custom_data("log_time_is", "receive" if self.log_is_receive else "source")
+        for key, value in self.lag.summary().items():
+            writer.set_custom_data(key, value)
         self.writer = None
         writer.close()
         total = sum(self.counts.values())

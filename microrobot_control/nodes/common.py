@@ -539,6 +539,31 @@ def flush_publishers(nodes: Sequence[Node], *, timeout_s: float = 2.0) -> bool:
     return acked
 
 
+def drain(executor: Any, nodes: Sequence[Node], *, timeout_s: float, quiet_s: float = 0.3) -> int:
+    """Keep taking what the subscriptions already hold after a stop was asked for, until
+    nothing new came for ``quiet_s`` [s] or ``timeout_s`` [s] passed; the messages taken.
+
+    A recorder that lags under load (nice 10, 7 processes on 2 cores) still held the last 6 s
+    of a 15 s Falcon session in its DDS history when SIGINT came; stopping there lost them.
+    Progress is each node's ``received`` count.
+    """
+
+    def received() -> int:
+        return sum(int(getattr(node, "received", 0)) for node in nodes)
+
+    start = received()
+    deadline = time.monotonic() + timeout_s
+    last, quiet_since = start, time.monotonic()
+    while executor.context.ok() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        now, count = time.monotonic(), received()
+        if count != last:
+            last, quiet_since = count, now
+        elif now - quiet_since >= quiet_s:
+            break
+    return last - start
+
+
 def run(
     node_factory: Callable[[], Node | list[Node]], name: str, args: list[str] | None = None
 ) -> int:
@@ -583,6 +608,9 @@ def run(
             and not any(getattr(node, "done", False) for node in nodes)
         ):
             executor.spin_once(timeout_sec=0.05)
+        drain_s = max((float(getattr(node, "drain_s", 0.0)) for node in nodes), default=0.0)
+        if drain_s > 0.0 and rclpy.ok():
+            drain(executor, nodes, timeout_s=drain_s)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except MicrorobotError as exc:
@@ -596,7 +624,8 @@ def run(
             if finisher is not None and rclpy.ok():
                 finisher()
         if rclpy.ok():
-            flush_publishers(nodes)
+            flush_s = max((float(getattr(node, "flush_s", 2.0)) for node in nodes), default=2.0)
+            flush_publishers(nodes, timeout_s=flush_s)
         for node in nodes:
             status = status or int(getattr(node, "exit_status", 0))
             node.destroy_node()

@@ -25,6 +25,7 @@ the latency measured on the stamps is compensated.
 from __future__ import annotations
 
 import bisect
+import struct
 import sys
 
 import numpy as np
@@ -33,6 +34,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from ..bags import parse_reference
 from ..certificates import controller_checks
 from ..config import AXES
 from ..controller import TrackingController
@@ -212,12 +214,16 @@ class ControllerNode(Node):
             self.on_measurement,
             common.INPUT_QOS if self.lockstep else common.LATEST_QOS,
         )
+        # Raw bytes, parsed for the three vectors used: the reference comes at 1 kHz from the
+        # Falcon, and rclpy's deserialisation of a MultiDOFJointTrajectory cost 80 us here
+        # against 7.6 us for the parse (microbenchmark, 2026-12-17).
         common.make_subscription(
             self,
             MultiDOFJointTrajectory,
             common.REFERENCE,
             self.on_reference,
             common.REFERENCE_QOS if self.lockstep else common.REFERENCE_INPUT_QOS,
+            raw=True,
         )
         self.reference = ReferenceBuffer(keep_ns=int(1e9))
         self.estimates: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -246,24 +252,16 @@ class ControllerNode(Node):
         )
 
     # -- inputs ------------------------------------------------------------------------------
-    def on_reference(self, msg: MultiDOFJointTrajectory) -> None:
-        if not msg.points or not msg.points[0].transforms:
+    def on_reference(self, data: bytes) -> None:
+        try:
+            stamp, values = parse_reference(data)
+        except (ValueError, struct.error):  # no point, no transform, or truncated
             self.count["refused_inputs"] += 1
             return
-        point = msg.points[0]
-        tr = point.transforms[0].translation
-        value = np.zeros((3, 3))
-        value[0] = (tr.x, tr.y, tr.z)
-        if point.velocities:
-            lin = point.velocities[0].linear
-            value[1] = (lin.x, lin.y, lin.z)
-        if point.accelerations:
-            lin = point.accelerations[0].linear
-            value[2] = (lin.x, lin.y, lin.z)
+        value = np.array(values).reshape(3, 3)
         if not np.isfinite(value).all():
             self.count["refused_inputs"] += 1
             return
-        stamp = common.stamp_to_ns(msg.header.stamp)
         if not self.reference.add(stamp, value):
             self.count["reference_out_of_order"] += 1
             self.input_log("reference sample older than the newest one, ignored", f"{stamp} ns")

@@ -402,6 +402,10 @@ class FalconJoystick(Node):
         # loop would: an rclpy wall timer at 1 ms reached about 920 Hz here. The executor keeps
         # the subscriptions and the diagnostics timer.
         self.stop_loop = threading.Event()
+        # At the end of a session, wait this long for every subscriber to have the reference
+        # (common.run): a recorder niced under load lagged 9 s behind, and the 2 s default
+        # lost the last 3 s of a 15 s session.
+        self.flush_s = 10.0
         self.loop = threading.Thread(target=self.run_loop, name="falcon_loop", daemon=True)
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(

@@ -19,10 +19,12 @@ and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
   (``use_sim_time`` false).
 * **real time** (``mode: realtime``): a thread on absolute wall-clock deadlines advances the
   plant one period per step with the latest applied gradient (zero when it is older than
-  ``gradient_timeout``) and publishes the measurement stamped with the step's wall-clock time.
-  A late loop still advances the physics through every step it missed and publishes only the
-  newest measurement (diagnostics count the skipped ones): simulated time keeps up with wall
-  time whatever the rest of the graph does.
+  ``gradient_timeout``); the camera exposes a frame every ``1 / camera_rate`` (a whole number
+  of steps; 0: every step) and its measurement and the ground truth go out stamped with the
+  exposure's wall-clock time. A late loop still advances the physics through every step it
+  missed and publishes only the newest frame (diagnostics count the skipped ones): simulated
+  time keeps up with wall time whatever the rest of the graph does. The rest of the timing
+  model (latency, losses, stalls) is lock-step only: real time has the graph's own.
 
 With ``phantom_file`` the robot moves inside that vessel phantom: the wall contact and, if the
 scenario's ``wall`` settings enable them, the near-wall forces (:mod:`microrobot_control.wall`);
@@ -140,8 +142,8 @@ class PlantSimulator(Node):
                 self,
                 "camera_rate",
                 0.0,
-                "lock-step: camera frames per second, dividing the sample rate (0: a frame "
-                "every physics step)",
+                "camera frames per second, dividing the sample rate (0: a frame every physics "
+                "step)",
                 low=0.0,
                 high=1e6,
             ),
@@ -225,13 +227,12 @@ class PlantSimulator(Node):
         except TimingError as exc:
             raise common.NodeConfigError(f"timing model: {exc}") from None
         frame_period = self.frame_stream.period_steps * sc.dt
-        if self.mode == "realtime" and (
-            not self.timing.nominal or self.frame_stream.period_steps != 1
-        ):
+        if self.mode == "realtime" and not self.timing.nominal:
             raise common.NodeConfigError(
-                "the timing model (camera_rate, latency, jitter, drop_rate, stalls) is for "
-                "lock-step: real time has the graph's real timing"
+                "the timing model's latency, jitter, drop_rate and stalls are for lock-step: "
+                "real time has the graph's real timing (camera_rate is for both)"
             )
+        self.frame_steps = self.frame_stream.period_steps
         if self.coast_time < frame_period + self.timing.latency_s + self.timing.jitter_s:
             raise common.NodeConfigError(
                 f"parameter coast_time = {self.coast_time:g} s must exceed a frame period plus "
@@ -331,7 +332,8 @@ class PlantSimulator(Node):
         self.stop_loop = threading.Event()
         self.t0_ns = 0
         self.published = 0  # measurements published (real time: at most one a step)
-        self.skipped = 0  # real time: steps whose measurement was never published (late loop)
+        self.skipped = 0  # real time: frames exposed and never published (late loop)
+        self.frames_out: deque[int] = deque(maxlen=64)  # real time: stamps of frames published
         self.get_logger().info(
             f"plant ready: {self.mode}, {sc.sample_rate:g} Hz, seed "
             f"{sc.seed if seed < 0 else seed}, robot {robot.source}"
@@ -357,28 +359,6 @@ class PlantSimulator(Node):
         return self.w[i], self.noise[i]
 
     # -- publishing --------------------------------------------------------------------------------
-    def publish_step(self, stamp_ns: int, *, clock: bool = False) -> None:
-        """Publish the measurement and ground truth of the current step; in lock-step also
-        ``/clock`` every ``clock_period``, and always when ``clock``."""
-        _, noise = self._signals()
-        stamp = common.ns_to_stamp(stamp_ns)
-        if self.clock_pub is not None and (
-            clock or self.k % self.clock_every == 0 or not self.started
-        ):
-            self.clock_pub.publish(Clock(clock=stamp))
-        p = self.plant.state[:, 0]
-        v = self.plant.state[:, 1]
-        y = p + noise
-        now = time.perf_counter()
-        with self.sent_lock:
-            self.sent_wall.setdefault(stamp_ns, now)
-        if self.first_publish_wall is None:
-            self.first_publish_wall = now
-        self.last_publish_wall = now
-        self.measure_pub.publish(self.measure_cdr.fill(stamp_ns, y.tolist()))
-        # The truth after the measurement: the chain waits for the measurement only.
-        self.truth_pub.publish(self.truth_cdr.fill(stamp_ns, [*p.tolist(), *v.tolist()]))
-
     def advance(self, u: np.ndarray) -> None:
         w, _ = self._signals()
         self.plant.step(u, w)
@@ -575,55 +555,82 @@ class PlantSimulator(Node):
                 time.sleep(wait)
 
     def realtime_step(self, due: int) -> None:
-        """Advance the plant to step ``due`` and publish its measurement.
+        """Advance the plant to step ``due`` and publish the newest camera frame.
 
         Step j lasts from T_j = t0 + j dt to T_j+1 of wall time. The gradient acting over it
         is the newest one that had arrived by T_j (zero once older than ``gradient_timeout``):
-        the coils are updated at the period's boundaries. Step j is on time when the answer to
-        its own measurement arrived before T_j+1."""
+        the coils are updated at the period's boundaries. The camera exposes a frame every
+        ``frame_steps`` steps (``camera_rate``); a late loop that passes several exposures
+        delivers only the newest, late, stamped with its exposure (a camera that drops
+        frames). A frame is on time when its answer arrived before the next exposure."""
+        fs = self.frame_steps
         if self.last_stamp is not None:  # every tick but the first advances the plant
             dt_s = self.scenario.dt
+            caught: tuple[int, list[float], list[float]] | None = None
             while self.k < due:
                 j = self.k
                 stamp = self.t0_ns + j * self.dt_ns
                 start, end = self.t0_perf + j * dt_s, self.t0_perf + (j + 1) * dt_s
-                answered = False
                 with self.sent_lock:
                     while self.arrivals and self.arrivals[0][0] <= start:
                         self.in_force = self.arrivals.popleft()[1:]
-                    if self.last_stamp == stamp:  # its measurement was published
-                        answered = any(
-                            a_stamp == stamp
-                            for arrival, a_stamp, _ in self.arrivals
-                            if arrival <= end
-                        )
+                    if (j + 1) % fs == 0:  # the end of the interval of the frame at j+1-fs
+                        # (a frame the late loop never published counts as late)
+                        f_stamp = stamp - (fs - 1) * self.dt_ns
+                        if f_stamp in self.frames_out and (
+                            any(
+                                a_stamp == f_stamp
+                                for arrival, a_stamp, _ in self.arrivals
+                                if arrival <= end
+                            )
+                            or (self.in_force is not None and self.in_force[0] == f_stamp)
+                        ):
+                            self.on_time += 1
+                        else:
+                            self.late += 1
                 u = np.zeros(3)
                 if self.in_force is not None:
                     applied_stamp, value = self.in_force
                     if stamp + self.dt_ns - applied_stamp <= self.gradient_timeout * 1e9:
                         u = value
-                if answered:
-                    self.on_time += 1
-                else:
-                    self.late += 1
                 self.advance(u)
+                if self.k % fs == 0 and self.k < due:  # exposed now, delivered below if newest
+                    caught = self._frame_now()
                 if self.duration > 0.0 and self.k * dt_s >= self.duration:
                     self.done = True
                     return
-            self.skipped = self.k - self.published
-        stamp_ns = self.t0_ns + self.k * self.dt_ns
+            if self.k % fs == 0:
+                caught = self._frame_now()
+            self.skipped = self.k // fs + 1 - self.published
+            if caught is None:
+                return
+            stamp_ns, y, truth = caught
+        else:
+            stamp_ns, y, truth = self._frame_now()
         self.last_stamp = stamp_ns
         cutoff = stamp_ns - 1_000_000_000
         with self.sent_lock:
-            # Unanswered steps older than 1 s go, from the front: stamps go in increasing (the
+            # Unanswered frames older than 1 s go, from the front: stamps go in increasing (the
             # dict keeps insertion order), so this is O(1) a tick, not a scan of 1000 entries.
             while self.sent_wall:
                 oldest = next(iter(self.sent_wall))
                 if oldest >= cutoff:
                     break
                 del self.sent_wall[oldest]
-        self.publish_step(stamp_ns)
-        self.published += 1
+            self.frames_out.append(stamp_ns)
+        self.publish_frame(stamp_ns, y)
+        self.truth_pub.publish(self.truth_cdr.fill(stamp_ns, truth))
+
+    def _frame_now(self) -> tuple[int, list[float], list[float]]:
+        """The camera's frame of the current step: stamp, measurement, ground truth."""
+        _, noise = self._signals()
+        state = self.plant.state
+        y = (state[:, 0] + noise).tolist()
+        return (
+            self.t0_ns + self.k * self.dt_ns,
+            y,
+            [*state[:, 0].tolist(), *state[:, 1].tolist()],
+        )
 
     # -- diagnostics -------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
@@ -684,6 +691,7 @@ class PlantSimulator(Node):
             "mode": self.mode,
             "steps": self.k,
             "target_rate_hz": self.scenario.sample_rate,
+            "camera_rate_hz": self.scenario.sample_rate / self.frame_steps,
             # from the first measurement published to the last [s]
             "wall_s": (
                 self.last_publish_wall - self.first_publish_wall
