@@ -177,7 +177,11 @@ def main() -> int:
             "rms_error_m": metrics["rms_error_m"],
             "lockstep_rms_error_m": lockstep["rms_error_m"],
             "rms_ratio": metrics["rms_error_m"] / lockstep["rms_error_m"],
-            "wall_contacts": (metrics.get("wall") or {}).get("wall_contacts", 0),
+            # (the report measures the clearance against the bundled phantom even when the
+            # plant had none: only a run in the phantom has walls to touch)
+            "wall_contacts": (metrics.get("wall") or {}).get("wall_contacts", 0)
+            if args.falcon
+            else 0,
             "lockstep_wall_contacts": lockstep["wall_contacts"],
             "runaway": bool(metrics["max_error_m"] > RUNAWAY_M),
         },

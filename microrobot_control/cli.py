@@ -255,6 +255,21 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_timeline(args) -> int:
+    from .bags import read_session
+    from .timeline import format_timeline, session_timeline
+
+    session = read_session(args.bag, require=("measured_position", "applied_gradient"))
+    timeline = session_timeline(session)
+    print(format_timeline(timeline))
+    if args.json:
+        try:
+            Path(args.json).write_text(json.dumps(timeline.as_dict(), indent=1), encoding="utf-8")
+        except OSError as exc:
+            raise MicrorobotError(f"{args.json}: {exc.strerror}") from None
+    return 0
+
+
 def cmd_report(args) -> int:
     from .bags import read_session
     from .report import REQUIRED, analyze, format_report, write_figures
@@ -478,6 +493,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="errors count from this long after the first ground truth [s] (default 1)",
     )
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("timeline", help="which process fell behind, second by second, in a bag")
+    p.add_argument("bag", help="rosbag2 directory recorded by bag_recorder")
+    p.add_argument("--json", default=None, help="write the timeline as JSON to this file")
+    p.set_defaults(func=cmd_timeline)
 
     p = sub.add_parser(
         "make-reference-bag", help="write a synthetic smooth 3D reference as a rosbag2 bag"

@@ -114,6 +114,39 @@ def test_point_and_joint_state_bytes_are_exact_cdr() -> None:
         assert data == serialize_exact(state)
 
 
+def test_reference_bytes_of_the_falcon_node_are_exact_cdr() -> None:
+    # The Falcon node's 1 kHz reference: a template filled through sequence elements.
+    from geometry_msgs.msg import Transform, Twist
+    from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+    from microrobot_control.bags import parse_reference
+    from microrobot_control.nodes.falcon_joystick import REFERENCE_FIELDS
+
+    def reference(stamp: int, values) -> MultiDOFJointTrajectory:
+        msg = MultiDOFJointTrajectory()
+        msg.header.frame_id = common.VESSEL_FRAME
+        msg.header.stamp = common.ns_to_stamp(stamp)
+        point = MultiDOFJointTrajectoryPoint()
+        point.transforms = [Transform()]
+        point.transforms[0].rotation.w = 1.0
+        point.velocities = [Twist()]
+        point.accelerations = [Twist()]
+        t, v, a = point.transforms[0].translation, point.velocities[0], point.accelerations[0]
+        t.x, t.y, t.z = values[0:3]
+        v.linear.x, v.linear.y, v.linear.z = values[3:6]
+        a.linear.x, a.linear.y, a.linear.z = values[6:9]
+        msg.points = [point]
+        return msg
+
+    template = CdrTemplate(reference(0, [0.0] * 9), REFERENCE_FIELDS)
+    values = [float(x) for x in np.random.default_rng(1).normal(size=9) * 1e-3]
+    stamp = 1_797_202_643_793_242_586
+    data = template.fill(stamp, values)
+    assert data == serialize_exact(reference(stamp, values))
+    readable_everywhere(data, reference(stamp, values))
+    assert parse_reference(data) == (stamp, tuple(values))
+
+
 def test_rmw_serialize_pads_a_joint_state_with_stray_bytes() -> None:
     # Why the templates do not come from rclpy.serialization: its length is rmw_fastrtps's
     # estimate, 8 bytes longer than the message for a JointState with empty position and

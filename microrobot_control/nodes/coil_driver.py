@@ -41,6 +41,7 @@ from sensor_msgs.msg import JointState
 from ..config import config_path, load_robot
 from ..errors import MicrorobotError
 from ..stamps import StampJoin, StepAnswers, StepKind
+from ..telemetry import LoopTelemetry
 from . import common
 from .raw_messages import CdrTemplate
 
@@ -144,6 +145,8 @@ class CoilDriver(Node):
                 raise common.NodeConfigError(str(exc)) from None
         self.u_max = u_max
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
+        # (the frame period from the stamps: the coil driver is not told the camera's rate)
+        self.telemetry = LoopTelemetry(wall_stamps=not self.lockstep)
         self.allocator = self.thermal = None
         if self.actuation == "coils":
             self._load_coils(coils_file, phantom_file, bias_field, sample_period)

@@ -268,10 +268,43 @@ def make_subscription(
 ):
     """A subscription with the incompatible-QoS log; with an intra-process bus installed (and
     not ``raw``), registered on the bus instead, and None is returned."""
+    callback = _timed(node, topic, callback)
     if _INTRA_PROCESS is not None and not raw:
         _INTRA_PROCESS.subscribe(node, msg_type, topic, callback, qos, _create_subscription)
         return None
     return _create_subscription(node, msg_type, topic, callback, qos, raw=raw)
+
+
+def _timed(node: Node, topic: str, callback: Callable) -> Callable:
+    """``callback`` timed into the node's ``telemetry`` (a :class:`LoopTelemetry`), and for
+    ``measured_position`` its frames counted and aged; unchanged for a node without one.
+    About 1 us a call."""
+    telemetry = getattr(node, "telemetry", None)
+    if telemetry is None:
+        return callback
+    clock = time.perf_counter
+    if topic.lstrip("/") != MEASURED_POSITION.lstrip("/"):
+
+        def timed(*args: Any) -> None:
+            t0 = clock()
+            try:
+                callback(*args)
+            finally:
+                telemetry.callback(clock() - t0)
+
+        return timed
+
+    def timed_frame(msg: Any, *args: Any) -> None:
+        t0 = clock()
+        header = getattr(msg, "header", None)
+        if header is not None:
+            telemetry.frame(stamp_to_ns(header.stamp), time.time_ns())
+        try:
+            callback(msg, *args)
+        finally:
+            telemetry.callback(clock() - t0)
+
+    return timed_frame
 
 
 # ---------------------------------------------------------------------------------------------
@@ -474,7 +507,11 @@ def diagnostics_message(
 ) -> DiagnosticArray:
     """One ``DiagnosticStatus`` named after the node, with ``values`` as key-value pairs, plus
     ``cpu_s``: the process's CPU time so far (user + system) [s], and ``pid``, for the
-    benchmarks (nodes composed in one process share both)."""
+    benchmarks (nodes composed in one process share both); with the node's ``telemetry``, its
+    window (:mod:`microrobot_control.telemetry`)."""
+    telemetry = getattr(node, "telemetry", None)
+    if telemetry is not None:  # the node's own values win a name they share
+        values = {**telemetry.window(time.monotonic()), **values}
     values = {**values, "cpu_s": round(time.process_time(), 4), "pid": os.getpid()}
     status = DiagnosticStatus(
         level=bytes([level]) if isinstance(level, int) else level,
@@ -564,6 +601,60 @@ def drain(executor: Any, nodes: Sequence[Node], *, timeout_s: float, quiet_s: fl
     return last - start
 
 
+def _cpu_list(text: str) -> set[int]:
+    """``0,1`` or ``0-3`` or a mix, as taskset takes them."""
+    cpus: set[int] = set()
+    for part in text.split(","):
+        lo, _, hi = part.strip().partition("-")
+        first, last = int(lo), int(hi or lo)
+        if first < 0 or last < first:
+            raise ValueError(part)
+        cpus.update(range(first, last + 1))
+    return cpus
+
+
+def apply_scheduling() -> list[str]:
+    """Real-time priority and CPU affinity of this process, from ``MICROROBOT_RT_PRIORITY``
+    (SCHED_FIFO, 1-99) and ``MICROROBOT_CPUS`` (``0,1``, ``0-1``), set before rclpy starts its
+    threads so that the middleware's inherit them. Where the OS refuses, a warning and the
+    normal scheduling: the returned lines say what was applied or refused (the node logs
+    them). A malformed value is a :class:`NodeConfigError`.
+    """
+    said: list[str] = []
+    priority = os.environ.get("MICROROBOT_RT_PRIORITY", "").strip()
+    if priority:
+        try:
+            level = int(priority)
+            if not 1 <= level <= 99:
+                raise ValueError
+        except ValueError:
+            raise NodeConfigError(
+                f"MICROROBOT_RT_PRIORITY = {priority!r} must be a priority from 1 to 99"
+            ) from None
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(level))
+            said.append(f"scheduling: SCHED_FIFO priority {level}")
+        except (PermissionError, OSError) as exc:
+            said.append(
+                f"warning: SCHED_FIFO priority {level} not permitted ({exc.strerror}): "
+                "normal scheduling"
+            )
+    cpus = os.environ.get("MICROROBOT_CPUS", "").strip()
+    if cpus:
+        try:
+            wanted = _cpu_list(cpus)
+        except ValueError:
+            raise NodeConfigError(
+                f"MICROROBOT_CPUS = {cpus!r} must be CPUs like 0,1 or 0-1"
+            ) from None
+        try:
+            os.sched_setaffinity(0, wanted)
+            said.append(f"scheduling: CPUs {sorted(wanted)}")
+        except OSError as exc:
+            said.append(f"warning: CPUs {sorted(wanted)} not permitted ({exc.strerror}): all CPUs")
+    return said
+
+
 def run(
     node_factory: Callable[[], Node | list[Node]], name: str, args: list[str] | None = None
 ) -> int:
@@ -579,6 +670,14 @@ def run(
 
     def request_stop(signum: int, frame: Any) -> None:
         stop.set()
+
+    try:
+        scheduling = apply_scheduling()
+    except NodeConfigError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    for line in scheduling:
+        print(f"{name}: {line}", file=sys.stderr if line.startswith("warning") else sys.stdout)
 
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

@@ -40,6 +40,7 @@ from ..config import AXES
 from ..controller import TrackingController
 from ..gains import controller_section
 from ..observer import InputTimeline
+from ..telemetry import LoopTelemetry
 from . import common
 
 
@@ -193,6 +194,7 @@ class ControllerNode(Node):
             integrate_measurement=integrate_measurement,
         )
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
+        self.telemetry = LoopTelemetry(frame_period_s=self.dt, wall_stamps=not self.lockstep)
 
         self.pub = common.make_publisher(
             self, Vector3Stamped, common.GRADIENT_COMMAND, common.CHAIN_QOS

@@ -59,8 +59,15 @@ from ..reference_filter import ReferenceFilter, bounds_from_force_limit
 from ..synthetic_operator import SyntheticOperator
 from ..vessel import load_phantom
 from . import common
+from .raw_messages import CdrTemplate
 
 FALCON_BUTTONS = 4  # the grip's four buttons, bits 0-3 of the status packet
+#: p_d, p_d', p_d'' in the reference message (DESIGN.md's contract), as the template fills them
+REFERENCE_FIELDS = [
+    *(f"points[0].transforms[0].translation.{c}" for c in "xyz"),
+    *(f"points[0].velocities[0].linear.{c}" for c in "xyz"),
+    *(f"points[0].accelerations[0].linear.{c}" for c in "xyz"),
+]
 
 
 class FalconJoystick(Node):
@@ -386,7 +393,7 @@ class FalconJoystick(Node):
         self.last_grip: np.ndarray | None = None
         self.engaged = False
         self.last_buttons = 0
-        self._ref_msg: MultiDOFJointTrajectory | None = None
+        self._ref_cdr: CdrTemplate | None = None
         self.count = {
             "cycles": 0,
             "lost": 0,
@@ -604,9 +611,9 @@ class FalconJoystick(Node):
 
     # -- outputs ---------------------------------------------------------------------------------
     def publish_reference(self, stamp: int, p, v, a) -> None:
-        # One message, refilled every cycle: building it anew cost a tenth of the 1 ms cycle.
-        msg = self._ref_msg
-        if msg is None:
+        # A pre-serialised template, filled every cycle: rclpy's publish of the message object
+        # cost 87 us of the 1 ms cycle here (profiled, 2026-12-17), the filled bytes about 10.
+        if self._ref_cdr is None:
             msg = MultiDOFJointTrajectory()
             msg.header.frame_id = common.VESSEL_FRAME
             point = MultiDOFJointTrajectoryPoint()
@@ -615,18 +622,23 @@ class FalconJoystick(Node):
             point.velocities = [Twist()]
             point.accelerations = [Twist()]
             msg.points = [point]
-            self._ref_msg = msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-        point = msg.points[0]
-        t, vel, acc = (
-            point.transforms[0].translation,
-            point.velocities[0].linear,
-            point.accelerations[0].linear,
+            self._ref_cdr = CdrTemplate(msg, REFERENCE_FIELDS)
+        self.ref_pub.publish(
+            self._ref_cdr.fill(
+                stamp,
+                (
+                    float(p[0]),
+                    float(p[1]),
+                    float(p[2]),
+                    float(v[0]),
+                    float(v[1]),
+                    float(v[2]),
+                    float(a[0]),
+                    float(a[1]),
+                    float(a[2]),
+                ),
+            )
         )
-        t.x, t.y, t.z = float(p[0]), float(p[1]), float(p[2])
-        vel.x, vel.y, vel.z = float(v[0]), float(v[1]), float(v[2])
-        acc.x, acc.y, acc.z = float(a[0]), float(a[1]), float(a[2])
-        self.ref_pub.publish(msg)
 
     def publish_grip(self, stamp: int, grip: np.ndarray, buttons: int) -> None:
         pose = PoseStamped()

@@ -32,6 +32,7 @@ from ..certificates import gap_check, observer_checks
 from ..config import AXES
 from ..gains import observer_section
 from ..observer import TimedObserver
+from ..telemetry import LoopTelemetry
 from ..timing import DEFAULT_MAX_GAP
 from . import common
 
@@ -117,6 +118,9 @@ class ObserverNode(Node):
             velocity0=scenario.observer_velocity0,
         )
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
+        self.telemetry = LoopTelemetry(
+            frame_period_s=gains.sample_period, wall_stamps=not self.lockstep
+        )
 
         self.pub = common.make_publisher(self, Odometry, common.STATE_ESTIMATE, common.CHAIN_QOS)
         self.diag_pub = common.make_publisher(

@@ -56,6 +56,7 @@ from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
 from ..metrics import CONTACT_TOLERANCE_M
 from ..plant import ActuationTimeline, MicrorobotPlant, ScenarioSignals, TimelineFullError
+from ..telemetry import LoopTelemetry
 from ..timing import DEFAULT_COAST_TIME, FrameStream, TimingError, TimingModel, parse_stalls
 from ..vessel import load_phantom
 from ..wall import WallModel
@@ -298,6 +299,7 @@ class PlantSimulator(Node):
                     self.phantom, stamp=common.ns_to_stamp(0), frame_id=common.VESSEL_FRAME
                 )
             )
+        self.telemetry = LoopTelemetry()  # its applied_gradient callback (no frames come in)
         common.make_subscription(
             self,
             Vector3Stamped,

@@ -70,9 +70,10 @@ class CdrTemplate:
         The template: every field but the stamp and ``fields`` keeps its value (frame ids,
         orientation, joint names, ...). Its first field must be a ``std_msgs/Header``.
     fields : sequence of str
-        Dotted paths to float64 fields (``"pose.pose.position.x"``) or to an element of a
-        float64 sequence of fixed length in the template (``"effort[3]"``), in the order
-        :meth:`fill` takes their values.
+        Dotted paths to float64 fields (``"pose.pose.position.x"``, through elements of
+        sequences the template holds: ``"points[0].transforms[0].translation.x"``) or to an
+        element of a float64 sequence of fixed length in the template (``"effort[3]"``), in the
+        order :meth:`fill` takes their values.
     """
 
     def __init__(self, msg: Any, fields: Sequence[str]) -> None:
@@ -120,9 +121,17 @@ def _copy(msg: Any) -> Any:
     return deserialize_message(serialize_exact(msg), type(msg))
 
 
+def _step(owner: Any, segment: str) -> Any:
+    """``owner.segment``, where the segment may index a sequence (``points[0]``)."""
+    if segment.endswith("]"):
+        name, _, index = segment[:-1].partition("[")
+        return getattr(owner, name)[int(index)]
+    return getattr(owner, segment)
+
+
 def _assign(msg: Any, path: str, value: float) -> None:
     head, _, last = path.rpartition(".")
-    owner = reduce(getattr, head.split("."), msg) if head else msg
+    owner = reduce(_step, head.split("."), msg) if head else msg
     if last.endswith("]"):
         name, _, index = last[:-1].partition("[")
         array = getattr(owner, name)
