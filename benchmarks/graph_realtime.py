@@ -2,7 +2,8 @@
 """The whole graph in real time (benchmark: prints numbers).
 
     .venv/bin/python benchmarks/graph_realtime.py [--rate HZ] [--duration S] [--compose]
-                                                  [--falcon] [--executor lean|single|events]
+                                                  [--falcon] [--rt-priority N]
+                                                  [--executor lean|single|events]
                                                   [--floor-json F] [--json FILE]
 
 Runs scripts/run_graph --realtime (the plant on 1 kHz wall-clock deadlines, the camera at
@@ -125,6 +126,9 @@ def main() -> int:
     parser.add_argument(
         "--falcon", action="store_true", help="the emulated Falcon in the phantom, not a bag"
     )
+    parser.add_argument(
+        "--rt-priority", type=int, default=None, help="run_graph --rt-priority (SCHED_FIFO)"
+    )
     parser.add_argument("--executor", default="lean", choices=("lean", "single", "events"))
     parser.add_argument("--json", default=None)
     parser.add_argument(
@@ -144,6 +148,7 @@ def main() -> int:
     extra += ["--compose"] if args.compose else []
     extra += ["--camera-rate", f"{args.rate:g}"] if args.rate else []
     extra += ["--phantom", str(PHANTOM)] if args.falcon else []
+    extra += ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
     out, metrics = run_session(args.duration, *extra, falcon=args.falcon)
     timing = plant_timing(out)
     lockstep = lockstep_rms(out, timing, phantom=args.falcon)
@@ -154,6 +159,7 @@ def main() -> int:
             "executor": args.executor,
             "composed": args.compose,
             "falcon": args.falcon,
+            "rt_priority": args.rt_priority or 0,
             "rate_hz": timing["camera_rate_hz"],
             "physics_rate_hz": timing["target_rate_hz"],
             "frame_rate_hz": timing["rate_hz"],

@@ -644,6 +644,41 @@ def test_controller_wall_time_stale_reference_gives_zero(graph: Graph) -> None:
     assert np.any(np.abs(vec3(commands[-1].vector)) > 1e-3)
 
 
+def test_controller_wall_time_keeps_a_measurement_that_came_after_its_estimate(
+    graph: Graph,
+) -> None:
+    # Measurement and estimate of a frame come from two publishers, in no fixed order. Each
+    # frame's estimate first here, its measurement second: every command is a real one (the
+    # controller once dropped the late measurements and zeroed for "no fresh measurement").
+    node = graph.add(
+        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 0.025),))
+    )
+    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
+    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    graph.matched(estimate, measured, reference)
+    ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
+    p = ref[0] + 2e-6
+    first = graph.now_ns()
+    measured.publish(point_msg(first - 10 * MS, p))
+    assert graph.spin_until(lambda: first - 10 * MS in node.measurements)
+    faults = []
+    for k in range(8):  # frames 10 ms apart on the stamps (25 ms input timeout)
+        stamp = first + k * 10 * MS
+        reference.publish(reference_msg(graph.now_ns(), *ref))
+        assert graph.spin_until(lambda: node.reference.newest() is not None)
+        count = len(commands)
+        estimate.publish(odometry_msg(stamp, p, np.zeros(3)))
+        assert graph.spin_until(lambda count=count: len(commands) == count + 1)
+        faults.append(node.fault)
+        measured.publish(point_msg(stamp, p))
+        assert graph.spin_until(lambda stamp=stamp: stamp in node.measurements)
+    # (a loaded machine may refuse one for its latency, never for a missing measurement)
+    assert not any("no fresh measurement" in f for f in faults), faults
+    assert len(node.measurements) <= 2
+
+
 def test_controller_wall_time_refuses_latency_beyond_the_certified_delay(graph: Graph) -> None:
     node = graph.add(
         controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 5.0),))

@@ -273,8 +273,12 @@ class ControllerNode(Node):
 
     def on_measurement(self, msg: PointStamped) -> None:
         stamp = common.stamp_to_ns(msg.header.stamp)
-        if self.last_stamp is not None and stamp <= self.last_stamp:
+        if self.lockstep and self.last_stamp is not None and stamp <= self.last_stamp:
             return
+        # Wall time: kept even when its estimate came first and was answered. Measurement and
+        # estimate come from two publishers, in no fixed order; dropping a measurement that
+        # came second left the controller with older and older ones until it zeroed the coils
+        # for "no fresh measurement" (47 times in 15 s of a loaded 100 Hz run).
         self.measurements[stamp] = np.array([msg.point.x, msg.point.y, msg.point.z])
         if self.lockstep:
             self.process()
@@ -338,10 +342,16 @@ class ControllerNode(Node):
         fault = ""
         y = None
         if self.measurements:
-            m_stamp = max(self.measurements)
-            if stamp - m_stamp <= self.input_timeout * 1e9:
+            # the estimate's own frame if it is here, else the newest before it
+            before = [m for m in self.measurements if m <= stamp]
+            m_stamp = stamp if stamp in self.measurements else max(before or self.measurements)
+            if abs(stamp - m_stamp) <= self.input_timeout * 1e9:
                 y = self.measurements[m_stamp]
-            self.measurements = {m_stamp: self.measurements[m_stamp]}
+            # keep the newest one and any not yet answered
+            newest_m = max(self.measurements)
+            self.measurements = {
+                m: v for m, v in self.measurements.items() if m > stamp or m == newest_m
+            }
         newest = self.reference.newest()
         if y is not None and newest is None:
             # Engaged before the reference source: hold the robot where it was first seen
