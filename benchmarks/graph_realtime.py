@@ -127,7 +127,10 @@ def main() -> int:
         "--falcon", action="store_true", help="the emulated Falcon in the phantom, not a bag"
     )
     parser.add_argument(
-        "--rt-priority", type=int, default=None, help="run_graph --rt-priority (SCHED_FIFO)"
+        "--rt-priority",
+        type=int,
+        default=None,
+        help="run_graph --rt-priority (SCHED_FIFO; default: normal scheduling)",
     )
     parser.add_argument("--executor", default="lean", choices=("lean", "single", "events"))
     parser.add_argument("--json", default=None)
@@ -148,7 +151,7 @@ def main() -> int:
     extra += ["--compose"] if args.compose else []
     extra += ["--camera-rate", f"{args.rate:g}"] if args.rate else []
     extra += ["--phantom", str(PHANTOM)] if args.falcon else []
-    extra += ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+    extra += ["--rt-priority", str(args.rt_priority)] if args.rt_priority is not None else []
     out, metrics = run_session(args.duration, *extra, falcon=args.falcon)
     timing = plant_timing(out)
     lockstep = lockstep_rms(out, timing, phantom=args.falcon)

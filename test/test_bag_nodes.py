@@ -233,8 +233,10 @@ def test_player_wall_mode_stamps_with_node_clock(ctx, tmp_path: Path) -> None:
         assert spin_until(executor, lambda: len(probe.references) == 20 and player.done)
         after = time.time_ns()
         stamps = np.array([s for s, _ in probe.references])
-        assert np.all(np.diff(stamps) >= 0)
-        assert before <= stamps[0] and stamps[-1] <= after  # node (system) clock, not the bag's
+        # each stamped with the instant it stands for, on the node (system) clock, not the
+        # bag's: the recorded 10 ms at rate 4; sent up to the look-ahead (50 ms) before it
+        assert np.all(np.diff(stamps) == 10_000_000 // 4)
+        assert before <= stamps[0] and stamps[-1] <= after + 50_000_000
         assert np.array_equal(np.array([v for _, v in probe.references]), p)
     finally:
         executor.shutdown()

@@ -11,8 +11,9 @@ its stamp changed, and published).
   first reference sample beyond that, so the controller always has a sample at or after the
   step it is computing, however far apart the recorded samples are. ``lookahead`` must exceed
   the interval at which the plant publishes ``/clock`` (its ``clock_period``).
-* ``mode: wall``: sample k goes out ``(t_k - t_0) / rate`` seconds (steady clock) after the
-  start, stamped with the node's clock at that moment (``use_sim_time`` as the node is given).
+* ``mode: wall``: sample k goes out ``lookahead`` before ``(t_k - t_0) / rate`` seconds
+  (steady clock) after the start, stamped with the node's clock at the start plus that
+  offset: the instant it stands for (``use_sim_time`` as the node is given).
   The start (in both modes) is immediate, or once ``reference`` has ``min_subscribers``
   subscribers: a volatile subscription matched late would miss the first samples.
 
@@ -182,6 +183,7 @@ class BagPlayer(Node):
         self.finished_at: float | None = None  # time.monotonic() when the replay ended
         self.flush_s = 10.0  # as the Falcon node: a recorder niced under load lags seconds
         self.wall_start_ns: int | None = None
+        self.wall_clock0_ns = 0  # the node clock at the wall-mode start [ns]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == "sim":
             common.make_subscription(self, ClockMsg, common.CLOCK, self.on_clock, common.CLOCK_QOS)
@@ -206,10 +208,10 @@ class BagPlayer(Node):
         self.get_logger().info(f"replaying {bag}: {topics}, {span:.3f} s, {self.mode} mode")
 
     # -- publishing --------------------------------------------------------------------------
-    def _publish(self, sample: _Sample, *, stamp_now: bool) -> None:
-        """Publish one sample, stamped with its re-stamped time or the node clock's now: the
-        recorded bytes with a new stamp, never deserialised (a tenth of the cost per sample)."""
-        stamp = self.get_clock().now().nanoseconds if stamp_now else sample.t_ns
+    def _publish(self, sample: _Sample, *, stamp: int | None = None) -> None:
+        """Publish one sample, stamped with its re-stamped time or ``stamp`` [ns]: the recorded
+        bytes with a new stamp, never deserialised (a tenth of the cost per sample)."""
+        stamp = sample.t_ns if stamp is None else stamp
         self.pubs[sample.topic].publish(bags.restamped(sample.data, stamp))
         self.sent[sample.topic] += 1
 
@@ -234,7 +236,7 @@ class BagPlayer(Node):
             sample = self.samples[self.next]
             if sample.t_ns > horizon and self.reference_ns >= horizon:
                 break
-            self._publish(sample, stamp_now=False)
+            self._publish(sample)
             if sample.topic == common.REFERENCE:
                 self.reference_ns = sample.t_ns
             self.next += 1
@@ -250,10 +252,18 @@ class BagPlayer(Node):
             if self.wait_for_plant and not self.plant_seen:
                 return
             self.wall_start_ns = time.monotonic_ns()
+            self.wall_clock0_ns = self.get_clock().now().nanoseconds
         elapsed = (time.monotonic_ns() - self.wall_start_ns) * self.rate
-        due = self.samples[0].t_ns + elapsed
+        # Sent ``lookahead`` ahead of its time, as in sim mode: a controller whose input queue
+        # or whose player was starved for 100 ms (7 processes on 2 cores at a 1 kHz camera)
+        # found its newest reference "stale" and zeroed the coils; with samples ahead it has
+        # the reference of the instant its command acts.
+        due = self.samples[0].t_ns + elapsed + self.lookahead_ns * self.rate
+        t0 = self.samples[0].t_ns
         while self.next < len(self.samples) and self.samples[self.next].t_ns <= due:
-            self._publish(self.samples[self.next], stamp_now=True)
+            sample = self.samples[self.next]
+            # stamped with the instant it stands for on this clock, not the moment it was sent
+            self._publish(sample, stamp=self.wall_clock0_ns + round((sample.t_ns - t0) / self.rate))
             self.next += 1
         self._end_if_finished(self.samples[-1].t_ns)
 

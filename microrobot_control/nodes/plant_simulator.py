@@ -552,9 +552,9 @@ class PlantSimulator(Node):
                 self.exit_status = 1
                 self.done = True
                 return
-            wait = t0 + (self.k + 1) * dt_s - time.perf_counter()
-            if wait > 0.0:
-                time.sleep(wait)
+            # Late, it still yields: at real-time priority a loop that never slept kept the
+            # executor's thread (SIGINT included) from the interpreter for over 10 s.
+            time.sleep(max(t0 + (self.k + 1) * dt_s - time.perf_counter(), 0.0))
 
     def realtime_step(self, due: int) -> None:
         """Advance the plant to step ``due`` and publish the newest camera frame.
@@ -570,6 +570,8 @@ class PlantSimulator(Node):
             dt_s = self.scenario.dt
             caught: tuple[int, list[float], list[float]] | None = None
             while self.k < due:
+                if self.stop_loop.is_set():  # a loop far behind still stops when asked
+                    return
                 j = self.k
                 stamp = self.t0_ns + j * self.dt_ns
                 start, end = self.t0_perf + j * dt_s, self.t0_perf + (j + 1) * dt_s
