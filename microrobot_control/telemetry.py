@@ -95,25 +95,26 @@ class LoopTelemetry:
             "skipped_frames": self._skipped,
             "overruns": self._overruns,
         }
-        if self._callbacks:
-            cb = np.frombuffer(self._callbacks, dtype=float) * 1e3
-            values.update(
-                cb_p50_ms=round(float(np.percentile(cb, 50)), 4),
-                cb_p99_ms=round(float(np.percentile(cb, 99)), 4),
-                cb_max_ms=round(float(cb.max()), 4),
-            )
+        values.update(_spread_ms("cb", self._callbacks))
         if self._window_start is not None and now_s > self._window_start:
             values["cb_busy"] = round(self._busy_s / (now_s - self._window_start), 4)
-        if self._ages:
-            age = np.frombuffer(self._ages, dtype=float) * 1e3
-            values.update(
-                age_p50_ms=round(float(np.percentile(age, 50)), 4),
-                age_p99_ms=round(float(np.percentile(age, 99)), 4),
-                age_max_ms=round(float(age.max()), 4),
-            )
+        values.update(_spread_ms("age", self._ages))
         self._callbacks = array("d")
         self._ages = array("d")
         self._busy_s = 0.0
         self._frames = self._skipped = self._overruns = 0
         self._window_start = now_s
         return values
+
+
+def _spread_ms(name: str, seconds: array) -> dict[str, float]:
+    """``{name}_p50_ms``, ``{name}_p99_ms``, ``{name}_max_ms`` of durations in seconds; empty
+    when there are none."""
+    if not seconds:
+        return {}
+    ms = np.frombuffer(seconds, dtype=float) * 1e3
+    return {
+        f"{name}_p50_ms": round(float(np.percentile(ms, 50)), 4),
+        f"{name}_p99_ms": round(float(np.percentile(ms, 99)), 4),
+        f"{name}_max_ms": round(float(ms.max()), 4),
+    }
