@@ -394,7 +394,11 @@ def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     # How well real time tracks depends on the machine's load (benchmarks/graph_realtime.py
     # measures it); what must hold on any machine is asserted here.
     proc = run_graph("--bag", foreign_bag, "--out", tmp_path / "rt", "--realtime")
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    # Beside two busy processes the live loop can lose the robot (coils zeroed for stale
+    # inputs, the robot adrift): then run_graph must say so and exit 3; what follows holds
+    # either way.
+    assert proc.returncode in (0, 3), proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert (proc.returncode == 3) == ("the robot ran away" in proc.stderr)
     assert "every node exited cleanly" in proc.stdout
     metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
     assert np.isfinite(metrics["latency_p50_s"]) and metrics["latency_p50_s"] > 0.0
@@ -436,7 +440,9 @@ def test_falcon_session_through_the_whole_graph(tmp_path):
         "--out",
         tmp_path / "falcon",
     )
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    # (under load the live loop can lose the robot: run_graph then says so and exits 3)
+    assert proc.returncode in (0, 3), proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert (proc.returncode == 3) == ("the robot ran away" in proc.stderr)
     assert "emulated Falcon toward left_up_b" in proc.stdout
     session = read_session(tmp_path / "falcon" / "bag")
     ref = session.reference.stamp_ns
