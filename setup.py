@@ -22,6 +22,7 @@ NODE_SCRIPTS: list[str] = [
 
 CONSOLE_SCRIPTS: list[str] = [
     "microrobot = microrobot_control.cli:main",
+    "microrobot_arming = microrobot_control.nodes.arming:main",
     *NODE_SCRIPTS,
 ]
 
@@ -61,6 +62,7 @@ setup(
         "cvxpy",
         "clarabel",
         "rosbags",
+        "mcap",
         "pyyaml",
         "matplotlib",
         "numba",

@@ -54,9 +54,14 @@
 #   max_temperature (microrobot_control.thermal). Loops: 80 / 100 C (well under the enamel's
 #   class-H 180 C; keeps the bench touch-safe). Saddles: 60 / 80 C, they line the bore that
 #   holds the phantom.
-# Not modelled: inductance (about 10-15 mH per loop coil, L/R ~ 10 ms: the amplifiers' voltage
-# headroom sets the current slew rate), eddy currents, iron (all coils are air-core: the field is
-# exactly linear in the currents).
+# - Inductance (the current's slew limit, dI/dt <= (V - R |I|) / L, which the coil driver
+#   enforces): loops by the thin-ring formula L = mu0 N^2 R (ln(8 R / a) - 2) with the winding's
+#   bundle radius a ~ 12-16 mm: z pair 15 mH, x pair 14 mH, y pair 20 mH; each Golay set as four
+#   series saddles of 100 turns, ~1.3-2 mH each: 6 and 8 mH. supply_voltage: the amplifier class
+#   above (30 V for the 10 A channels, 24 V for 8 A, 20 V for 5 A). So a z coil slews at most
+#   (30 - 1.4 x 4.45) / 0.015 = 1600 A/s at the bias current: 4.45 A from zero takes >= 3 ms.
+# Not modelled: eddy currents, iron (all coils are air-core: the field is exactly linear in the
+# currents), mutual inductance between channels.
 #
 # Per ampere at the workspace centre (computed with magpylib, see the coils.py docstring):
 #   z_top/z_bottom  Bz 1.686 mT/A, dBz/dz +-0.0253 T/m/A -> 15 mT at 4.45 A per coil (27.7 W each)
@@ -86,6 +91,8 @@ coils:
     turns: 300
     resistance: 1.40
     current_limit: 10.0
+    inductance: 0.015
+    supply_voltage: 30.0
     thermal_resistance: 0.8
     heat_capacity: 1620.0
     ambient_temperature: 25.0
@@ -101,6 +108,8 @@ coils:
     turns: 300
     resistance: 1.40
     current_limit: 10.0
+    inductance: 0.015
+    supply_voltage: 30.0
     thermal_resistance: 0.8
     heat_capacity: 1620.0
     ambient_temperature: 25.0
@@ -121,6 +130,8 @@ coils:
     turns: 200
     resistance: 1.40
     current_limit: 8.0
+    inductance: 0.014
+    supply_voltage: 24.0
     thermal_resistance: 0.7
     heat_capacity: 1620.0
     ambient_temperature: 25.0
@@ -136,6 +147,8 @@ coils:
     turns: 200
     resistance: 1.40
     current_limit: 8.0
+    inductance: 0.014
+    supply_voltage: 24.0
     thermal_resistance: 0.7
     heat_capacity: 1620.0
     ambient_temperature: 25.0
@@ -154,6 +167,8 @@ coils:
     turns: 200
     resistance: 1.75
     current_limit: 8.0
+    inductance: 0.02
+    supply_voltage: 24.0
     thermal_resistance: 0.6
     heat_capacity: 1980.0
     ambient_temperature: 25.0
@@ -169,6 +184,8 @@ coils:
     turns: 200
     resistance: 1.75
     current_limit: 8.0
+    inductance: 0.02
+    supply_voltage: 24.0
     thermal_resistance: 0.6
     heat_capacity: 1980.0
     ambient_temperature: 25.0
@@ -194,6 +211,8 @@ coils:
     turns: 100
     resistance: 2.93
     current_limit: 5.0
+    inductance: 0.006
+    supply_voltage: 20.0
     thermal_resistance: 2.0
     heat_capacity: 620.0
     ambient_temperature: 25.0
@@ -214,6 +233,8 @@ coils:
     turns: 100
     resistance: 3.77
     current_limit: 5.0
+    inductance: 0.008
+    supply_voltage: 20.0
     thermal_resistance: 2.0
     heat_capacity: 720.0
     ambient_temperature: 25.0

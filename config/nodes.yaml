@@ -33,6 +33,7 @@ observer:
     camera_rate: 0.0        # [Hz] the gains must be for this frame period (0: the scenario's rate)
     actuation_latency: 0.0  # [s] lock-step: applied gradients act from their stamp plus this
     coast_time: 0.1         # [s] lock-step: ... and at most this long after it
+    future_tolerance: 0.05  # [s] wall time: drop a measurement stamped further ahead
 controller:
   ros__parameters:
     scenario_file: ""       # gravity, fed forward when the gains say feed_gravity
@@ -43,10 +44,22 @@ controller:
     camera_rate: 0.0        # [Hz] the gains must be for this frame period (0: the scenario's rate)
     actuation_latency: 0.0  # [s] the estimate is predicted to the stamp (wall: publish) plus this
     coast_time: 0.1         # [s] lock-step: a command acts at most this long after its stamp
+    # supervisor (README, Safety): a fault latches until controller/reset
+    runaway_error: 0.005    # [m] tracking error bound ...
+    runaway_time: 0.2       # [s] ... beyond it this long: fault
+    gate_time: 0.03         # [s] implausible measurements (or outside the lumen) this long: fault
+    n_sigma: 8.0            # noise allowance of the plausibility gate [standard deviations]
+    estimate_bound: 0.001   # [m] estimate to measurement, for runaway_time: fault
+    max_flow_speed: 0.0     # [m/s] the fastest flow expected, added to the robot's own speed
+    late_time: 0.1          # [s] latency beyond the certified delay in every frame this long: fault
+    future_tolerance: 0.05  # [s] wall time: drop a measurement stamped further ahead
+    coil_driver_timeout: 0.04  # [s] wall time: a command unanswered this long: fault
+    frozen_frames: 5        # identical positions in a row: a frozen camera (0: off)
+    phantom_file: ""        # the lumen the robot must stay in ("": no lumen check)
 coil_driver:
   ros__parameters:
     robot_file: ""          # u_max = F_max / (V M) of this robot when u_max is 0
-    u_max: 0.0              # [T/m]
+    u_max: 0.0              # [T/m] at most the robot's F_max / (V M)
     saturation: clip        # clip (per axis, as in the paper) | scale (keeps the direction)
     actuation: coils        # coils: currents from the coil model (config/ema_coils.yaml) | gradient
     coils_file: ""          # "": config/ema_coils.yaml
@@ -55,6 +68,10 @@ coil_driver:
     command_timeout: 0.02   # [s] (p99 measurement-to-actuation latency here: about 8 ms)
     future_tolerance: 0.05  # [s]
     max_latency: 0.0        # [s] wall time: refuse older commands (run_graph: the certified delay)
+    ramp_time: 0.06         # [s] soft start and ramp down (5 L/R of the slowest coil)
+    silence_fault_time: 0.25  # [s] wall time: no command this long while armed: fault
+    refusal_fault_time: 0.25  # [s] commands refused in a row this long: fault
+    gradient_slew_rate: 0.0   # [T/m/s] gradient-only stage (0: none; coils: their own slew)
 bag_player:
   ros__parameters:
     lookahead: 0.05         # [s] sim time published ahead of /clock

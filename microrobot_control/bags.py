@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -149,6 +150,10 @@ class RawBagWriter:
         zstd-compress the MCAP chunks (MCAP only).
     custom_data : mapping of str to str, optional
         Stored in ``metadata.yaml`` under ``custom_data``.
+    flush_period_s : float, optional
+        MCAP: close the pending chunk and flush the file once this long [s] has passed since
+        the last time, at a write (0: at every write; None: only when the chunk is full, 1 MiB).
+        After a crash, what was flushed is recoverable (:mod:`microrobot_control.bag_repair`).
     """
 
     def __init__(
@@ -158,8 +163,11 @@ class RawBagWriter:
         storage: str = "mcap",
         compress: bool = False,
         custom_data: Mapping[str, str] | None = None,
+        flush_period_s: float | None = 1.0,
     ) -> None:
         self.path = Path(path)
+        self.flush_period_s = flush_period_s
+        self._flushed_at = time.monotonic()
         self._typestore = typestore()
         self._writer: Writer | None = _open_writer(self.path, storage, compress=compress)
         for key, value in (custom_data or {}).items():
@@ -226,6 +234,23 @@ class RawBagWriter:
             raise BagError(f"{self.path}: write to topic {topic}, which was never added")
         writer.write(connection, int(log_time_ns), data)
         self.counts[topic] += 1
+        if self.flush_period_s is not None:
+            now = time.monotonic()
+            if now - self._flushed_at >= self.flush_period_s:
+                self._flushed_at = now
+                self._flush(writer)
+
+    @staticmethod
+    def _flush(writer: Writer) -> None:
+        """Close rosbags' pending MCAP chunk and push it to the disk. rosbags has no public
+        flush: this uses its MCAP writer's own ``close_chunk`` (rosbags 0.10, tested in
+        test/test_bag_repair.py); sqlite3 commits on its own."""
+        storage = writer.storage
+        chunk = getattr(storage, "chunk", None)
+        if chunk is None or not chunk.bio.tell():
+            return
+        storage.close_chunk()
+        storage.bio.flush()
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Store ``key: value`` under ``custom_data`` in ``metadata.yaml`` (before ``close``)."""

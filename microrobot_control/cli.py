@@ -316,6 +316,22 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_bag_repair(args) -> int:
+    from .bag_repair import repair_bag
+
+    report = repair_bag(args.bag, out=args.out)
+    end = (
+        "the file ended inside a record (the unclosed chunk, lost)"
+        if report.truncated
+        else ("the file ended on a record")
+    )
+    print(
+        f"{report.source}: {report.messages} messages on {len(report.topics)} topics, "
+        f"{report.span_s:.3f} s, recovered into {report.output}; {end}"
+    )
+    return 0
+
+
 def cmd_make_reference_bag(args) -> int:
     from .bags import synthetic_reference, write_reference_bag
 
@@ -493,6 +509,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="errors count from this long after the first ground truth [s] (default 1)",
     )
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("bag-repair", help="recover a bag whose recorder died (kill -9, crash)")
+    p.add_argument("bag", help="the bag directory (or its .mcap file) left unclosed")
+    p.add_argument("--out", default=None, help="the bag to write (default: BAG_repaired)")
+    p.set_defaults(func=cmd_bag_repair)
 
     p = sub.add_parser("timeline", help="which process fell behind, second by second, in a bag")
     p.add_argument("bag", help="rosbag2 directory recorded by bag_recorder")

@@ -118,6 +118,11 @@ class Coil:
     derate_start : float
         Temperature at which derating starts [C], in [ambient_temperature, max_temperature).
     windings : tuple of Winding
+    inductance : float
+        Self-inductance L [H]; NaN when the file gives none (no slew limit).
+    supply_voltage : float
+        The amplifier's voltage V [V]; with L it bounds the current's slew rate,
+        dI/dt <= (V - R |I|) / L. NaN when the file gives none.
     """
 
     name: str
@@ -131,6 +136,8 @@ class Coil:
     max_temperature: float
     derate_start: float
     windings: tuple[Winding, ...]
+    inductance: float = math.nan
+    supply_voltage: float = math.nan
 
     @property
     def time_constant(self) -> float:
@@ -257,6 +264,16 @@ class CoilSystem:
     def resistances(self) -> np.ndarray:
         """Resistances, shape (k,) [Ohm]."""
         return np.array([c.resistance for c in self.coils])
+
+    @property
+    def inductances(self) -> np.ndarray:
+        """Self-inductances, shape (k,) [H] (NaN: not given, no slew limit)."""
+        return np.array([c.inductance for c in self.coils])
+
+    @property
+    def supply_voltages(self) -> np.ndarray:
+        """Amplifier voltages, shape (k,) [V] (NaN: not given)."""
+        return np.array([c.supply_voltage for c in self.coils])
 
     def magpylib_sources(self) -> list[Any]:
         """One magpylib Collection per coil, carrying the field of one ampere (for plotting)."""
@@ -668,6 +685,24 @@ def _read_coil(r: _Reader) -> Coil:
             path=r.path,
             key=r._key("derate_start"),
         )
+    # Optional, together: the slew limit of the current (the coil driver's soft start and ramp).
+    inductance, supply = (
+        math.nan if r.raw(key, None) is None else r.number(key, positive=True)
+        for key in ("inductance", "supply_voltage")
+    )
+    if math.isnan(inductance) != math.isnan(supply):
+        missing = "supply_voltage" if math.isnan(supply) else "inductance"
+        raise ConfigError(
+            "inductance and supply_voltage go together (the current's slew limit)",
+            path=r.path,
+            key=r._key(missing),
+        )
+    if supply <= resistance * limit:
+        raise ConfigError(
+            f"{supply:g} V cannot drive current_limit {limit:g} A through {resistance:g} Ohm",
+            path=r.path,
+            key=r._key("supply_voltage"),
+        )
     windings = [_read_winding(w) for w in r.mappings("windings", "windings")]
     return Coil(
         name=name,
@@ -681,6 +716,8 @@ def _read_coil(r: _Reader) -> Coil:
         max_temperature=t_max,
         derate_start=derate,
         windings=tuple(windings),
+        inductance=inductance,
+        supply_voltage=supply,
     )
 
 
@@ -698,7 +735,8 @@ def load_coils(path: str | Path) -> CoilSystem:
 
     Checks: a `frame` string; `center` (3 numbers [m]); a non-empty `coils` list, each with a
     unique `name`, an optional `role`, `turns` >= 1, positive `resistance` [Ohm],
-    `current_limit` [A], `thermal_resistance` [K/W] and `heat_capacity` [J/K], temperatures
+    `current_limit` [A], `thermal_resistance` [K/W] and `heat_capacity` [J/K], optionally
+    `inductance` [H] with `supply_voltage` [V] (enough to drive the current limit), temperatures
     [C] with ambient < max and derate_start in [ambient, max), and a non-empty `windings` list:
     ``loop`` (positive radius, position, non-zero axis), ``saddle`` (positive radius, two
     different z, phi, span in (0, 360) degrees, segments >= 1) or closed ``polyline``

@@ -227,6 +227,18 @@ def scenario():
 
 
 GRADIENT_ONLY = Parameter("actuation", Parameter.Type.STRING, "gradient")
+NO_RAMP = Parameter("ramp_time", Parameter.Type.DOUBLE, 0.0)
+
+
+def armed(graph: Graph, driver: CoilDriver) -> CoilDriver:
+    """Configure and activate the coil driver (a lifecycle node) once it sees the one
+    publisher of gradient_command it is to obey."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert graph.spin_until(lambda: driver.count_publishers(common.GRADIENT_COMMAND) == 1)
+    assert driver.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    return driver
 
 
 def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
@@ -235,6 +247,7 @@ def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
     graph.matched(command, measured)
+    armed(graph, driver)
     # Lock-step decides by stamps: no /clock at all (the node's clock stays at 0), a step 2.5 s
     # ahead of it is applied once the plant's measurement of that step is there.
     t = 2_500 * MS
@@ -247,15 +260,24 @@ def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
     assert [stamp_ns(m) for m in applied] == [t, t + MS, t + 2 * MS]
     assert applied[0].header.frame_id == common.VESSEL_FRAME
     np.testing.assert_allclose(vec3(applied[0].vector), [U_MAX, -U_MAX, 0.01], rtol=1e-6)
-    np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)  # non-finite
-    np.testing.assert_allclose(vec3(applied[2].vector), [0.01, 0.02, -0.03], rtol=1e-12)
-    assert driver.count["refused"] == 1
+    # a non-finite command latches a fault: zero, and zero after it until a reset
+    np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
+    np.testing.assert_allclose(vec3(applied[2].vector), np.zeros(3), atol=0.0)
+    assert driver.latched.cause == "non-finite gradient command"
+    response = driver.on_reset(None, __import__("std_srvs.srv").srv.Trigger.Response())
+    assert response.success and "non-finite" in response.message
+    command.publish(vector_msg(t + 3 * MS, [0.01, 0.02, -0.03]))
+    measured.publish(point_msg(t + 3 * MS, where))
+    assert graph.spin_until(lambda: len(applied) == 4)
+    # the ramp down had gone 2 ms of its 0.5 s (on the stamps) and comes back up as fast
+    np.testing.assert_allclose(vec3(applied[3].vector), [0.01, 0.02, -0.03], rtol=1e-12)
+    assert driver.level.level == 1.0
 
     driver.on_shutdown()
-    assert graph.spin_until(lambda: len(applied) == 4)
-    np.testing.assert_allclose(vec3(applied[3].vector), np.zeros(3), atol=0.0)
+    assert graph.spin_until(lambda: len(applied) == 5)
+    np.testing.assert_allclose(vec3(applied[4].vector), np.zeros(3), atol=0.0)
     # after the last step's answer, and not a step's stamp
-    assert stamp_ns(applied[3]) == t + 2 * MS + 1
+    assert stamp_ns(applied[4]) == t + 3 * MS + 1
 
 
 def test_coil_driver_lockstep_command_waits_for_its_measurement(graph: Graph) -> None:
@@ -264,6 +286,7 @@ def test_coil_driver_lockstep_command_waits_for_its_measurement(graph: Graph) ->
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
     graph.matched(command, measured)
+    armed(graph, driver)
     # a command of a step the plant never published is not applied
     command.publish(vector_msg(10 * MS, [0.01, 0.0, 0.0]))
     graph.spin_for(WINDOW)
@@ -288,10 +311,11 @@ def test_coil_driver_answers_a_repeated_step_again_without_redoing_it(graph: Gra
 
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    currents = graph.inbox(JointState, common.COIL_CURRENTS)
+    currents = graph.inbox(JointState, common.COIL_CURRENTS, common.ACTUATION_QOS)
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
     graph.matched(command, measured)
+    armed(graph, driver)
     where = [1e-3, 1e-3, 2.5e-3]
     command.publish(vector_msg(5 * MS, [0.01, -0.02, 0.03]))
     measured.publish(point_msg(5 * MS, where))
@@ -310,7 +334,7 @@ def test_coil_driver_answers_a_repeated_step_again_without_redoing_it(graph: Gra
 
 
 def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
-    graph.add(
+    driver = graph.add(
         CoilDriver(
             context=graph.ctx,
             parameter_overrides=[
@@ -324,6 +348,7 @@ def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
     graph.matched(command, measured)
+    armed(graph, driver)
     t = 40 * MS
     u = np.array([1.0, -1.0, 0.01])
     command.publish(vector_msg(t, u))
@@ -343,11 +368,12 @@ def test_coil_driver_rejects_bad_saturation(graph: Graph) -> None:
 
 def test_coil_driver_wall_time_stale_and_watchdog(graph: Graph) -> None:
     timeout = 0.5  # s; long enough that a fresh command is never stale on a loaded machine
-    graph.add(
+    driver = graph.add(
         CoilDriver(
             context=graph.ctx,
             parameter_overrides=[
                 GRADIENT_ONLY,
+                NO_RAMP,
                 Parameter("command_timeout", Parameter.Type.DOUBLE, timeout),
             ],
         )
@@ -355,6 +381,7 @@ def test_coil_driver_wall_time_stale_and_watchdog(graph: Graph) -> None:
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     graph.matched(command)
+    armed(graph, driver)
 
     old = graph.now_ns() - 1_000 * MS
     command.publish(vector_msg(old, [0.01, 0.01, 0.01]))
@@ -382,6 +409,7 @@ def test_coil_driver_wall_time_refuses_the_future_and_stamps_its_last_zero_now(
             context=graph.ctx,
             parameter_overrides=[
                 GRADIENT_ONLY,
+                NO_RAMP,
                 Parameter("command_timeout", Parameter.Type.DOUBLE, 0.5),
                 Parameter("future_tolerance", Parameter.Type.DOUBLE, 0.05),
             ],
@@ -390,6 +418,7 @@ def test_coil_driver_wall_time_refuses_the_future_and_stamps_its_last_zero_now(
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     graph.matched(command)
+    armed(graph, driver)
     ahead = graph.now_ns() + 1_000 * MS  # a second ahead of the node's (wall) clock
     command.publish(vector_msg(ahead, [0.01, 0.01, 0.01]))
     assert graph.spin_until(lambda: len(applied) == 1)
@@ -411,11 +440,12 @@ def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -
     coils = load_coils(CONFIG / "ema_coils.yaml")
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
     applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    currents = graph.inbox(JointState, common.COIL_CURRENTS)
+    currents = graph.inbox(JointState, common.COIL_CURRENTS, common.ACTUATION_QOS)
     command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
     measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
     t = 40 * MS
     graph.matched(command, measured)
+    armed(graph, driver)
     where = np.array([1e-3, 1e-3, 2.5e-3])
     u = np.array([0.01, -0.02, 0.03])
     # Lock-step: the command of step k waits for the measurement stamped k.
@@ -436,14 +466,23 @@ def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -
     np.testing.assert_allclose(field, [0.0, 0.0, 0.015], atol=2e-5)
     np.testing.assert_allclose(vec3(applied[0].vector), u, atol=2e-4)
     np.testing.assert_allclose(grad, u, atol=5e-4)
-    # A non-finite command: zero gradient and zero currents.
-    measured.publish(point_msg(t + MS, where))
-    command.publish(vector_msg(t + MS, [math.nan, 0.0, 0.0]))
-    assert graph.spin_until(lambda: len(currents) == 2)
-    assert np.all(np.array(currents[1].effort) == 0.0)
+    # A non-finite command latches a fault: the gradient goes to zero as fast as the coils'
+    # slew allows, the bias with the level, from the fault's stamp, over ramp_time.
+    slew_step = (coils.supply_voltages - coils.resistances * np.abs(i)) * 1e-3 / coils.inductances
+    for k in range(1, 4):
+        measured.publish(point_msg(t + k * MS, where))
+        command.publish(vector_msg(t + k * MS, [math.nan, 0.0, 0.0] if k == 1 else u))
+    assert graph.spin_until(lambda: len(currents) == 4)
+    assert driver.latched.cause == "non-finite gradient command"
+    steps = np.diff([np.array(c.effort) for c in currents], axis=0)
+    assert np.all(np.abs(steps[0]) <= slew_step * (1 + 1e-9))  # held back by the slew limit
+    bias_only = driver.allocator.allocate(where, np.zeros(3)).currents
+    ramp = driver.level.ramp_time
+    np.testing.assert_allclose(currents[3].effort, bias_only * (1 - 2e-3 / ramp), atol=1e-9)
+    assert np.abs(vec3(applied[3].vector)).max() < 1e-9
     driver.on_shutdown()
-    assert graph.spin_until(lambda: len(currents) == 3)
-    assert np.all(np.array(currents[2].effort) == 0.0)
+    assert graph.spin_until(lambda: len(currents) == 5)
+    assert np.all(np.array(currents[4].effort) == 0.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -648,7 +687,8 @@ def test_controller_wall_time_keeps_a_measurement_that_came_after_its_estimate(
     graph: Graph,
 ) -> None:
     # Measurement and estimate of a frame come from two publishers, in no fixed order. Each
-    # frame's estimate first here, its measurement second: every command is a real one (the
+    # frame's estimate first here, its measurement second: the estimate waits for its frame's
+    # measurement (which the supervisor must see first), and every command is a real one (the
     # controller once dropped the late measurements and zeroed for "no fresh measurement").
     node = graph.add(
         controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 0.025),))
@@ -670,10 +710,11 @@ def test_controller_wall_time_keeps_a_measurement_that_came_after_its_estimate(
         assert graph.spin_until(lambda: node.reference.newest() is not None)
         count = len(commands)
         estimate.publish(odometry_msg(stamp, p, np.zeros(3)))
+        assert graph.spin_until(lambda stamp=stamp: node.waiting is not None)
+        assert len(commands) == count  # not before the supervisor has seen its measurement
+        measured.publish(point_msg(stamp, p + k * 1e-9))  # a camera's centroid never repeats
         assert graph.spin_until(lambda count=count: len(commands) == count + 1)
         faults.append(node.fault)
-        measured.publish(point_msg(stamp, p))
-        assert graph.spin_until(lambda stamp=stamp: stamp in node.measurements)
     # (a loaded machine may refuse one for its latency, never for a missing measurement)
     assert not any("no fresh measurement" in f for f in faults), faults
     assert len(node.measurements) <= 2
@@ -953,6 +994,22 @@ def test_plant_lockstep_refuses_sim_time(graph: Graph) -> None:
         plant_node(graph, SIM_TIME, Parameter("mode", Parameter.Type.STRING, "lockstep"))
 
 
+def test_parameters_cannot_change_at_run_time_and_a_set_is_refused(graph: Graph) -> None:
+    # Every node reads its parameters once, at start: a set at run time is refused, not
+    # accepted and ignored.
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[GRADIENT_ONLY]))
+    results = driver.set_parameters(
+        [
+            Parameter("u_max", Parameter.Type.DOUBLE, 100.0),
+            Parameter("command_timeout", Parameter.Type.DOUBLE, 10.0),
+        ]
+    )
+    assert [r.successful for r in results] == [False, False]
+    assert all("read-only" in r.reason for r in results)
+    assert driver.get_parameter("command_timeout").value == 0.02
+    assert driver.u_max == pytest.approx(U_MAX)
+
+
 # ---------------------------------------------------------------------------------------------
 # exit codes of the processes
 
@@ -965,8 +1022,23 @@ def test_plant_lockstep_refuses_sim_time(graph: Graph) -> None:
         ("controller", ["--params-file", str(PAPER_GAINS)], "LMI 38"),
         ("plant_simulator", ["-p", "scenario_file:=/nonexistent.yaml"], "/nonexistent.yaml"),
         ("coil_driver", ["-p", "command_timeout:=-1.0"], "command_timeout"),
+        # issue 15: bounds from physics, and rclpy's own type check as one line
+        ("coil_driver", ["-p", "u_max:=100.0"], "u_max"),
+        ("coil_driver", ["-p", "command_timeout:=10.0"], "command_timeout"),
+        ("coil_driver", ["-p", "max_latency:=0.02", "-p", "command_timeout:=0.5"], "0.12"),
+        ("observer", ["-p", "use_sim_time:=maybe"], "use_sim_time"),
     ],
-    ids=["bad-saturation", "no-gains", "paper-gains", "no-scenario", "negative-timeout"],
+    ids=[
+        "bad-saturation",
+        "no-gains",
+        "paper-gains",
+        "no-scenario",
+        "negative-timeout",
+        "u_max-beyond-the-robot",
+        "timeout-of-10-s",
+        "timeout-beyond-the-certified-delay",
+        "use_sim_time-maybe",
+    ],
 )
 def test_bad_configuration_exits_2(
     ros_env: dict[str, str], node: str, args: list[str], named: str
@@ -996,6 +1068,9 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     poses = graph.inbox(PoseStamped, common.FALCON_POSE, common.INPUT_QOS)
     buttons = graph.inbox(Joy, common.FALCON_BUTTONS, common.INPUT_QOS)
     diagnostics = graph.inbox(DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS)
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    states = graph.inbox(DiagnosticStatus, common.FALCON_STATE, common.LATCHED_QOS)
     node = graph.add(
         FalconJoystick(
             context=graph.ctx,
@@ -1042,6 +1117,13 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     speed = np.linalg.norm(v[gap], axis=1)
     assert speed[-1] <= speed[0] + 1e-12
     assert node.count["lost"] == 1 and node.count["reconnects"] == 1
+    # Back, the device was paused: the reference held until the (emulated) operator pressed
+    # the engage button 0.5 s later, and it went on from where it was, without a jump.
+    assert node.count["re_engaged"] == 1
+    sequence = [st.message for st in states]
+    seen = [m for k, m in enumerate(sequence) if k == 0 or m != sequence[k - 1]]
+    assert seen[-4:] == ["ENABLED", "FAULT", "PAUSED", "ENABLED"], seen
+    assert all(kv.key in ("is_homed", "is_busy") for st in states for kv in st.values)
 
     def said(message: str) -> bool:
         return any(message in st.message for d in diagnostics for st in d.status)

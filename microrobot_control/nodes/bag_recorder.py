@@ -36,6 +36,10 @@ subscribers, then starts only when the recorder has every writer of the session.
 a writer's transient-local history covers only its last 1000 samples, and a loaded machine
 matched the recorder a second and more into a run: the bag lacked the first steps.
 
+A chunk is closed at least every second (``RawBagWriter(flush_period_s=1)``): after a kill -9
+the file holds every chunk but the last, and ``microrobot bag-repair`` writes them into a
+closed bag (:mod:`microrobot_control.bag_repair`); at most the last second is lost.
+
 The MCAP chunks are zstd-compressed (a recorded session shrinks about sevenfold, for some
 2 ms of CPU per MB; every MCAP reader, rosbag2's included, reads them). ``out`` must not
 exist. On SIGINT/SIGTERM the bag is closed cleanly (``metadata.yaml`` and the MCAP summary
@@ -84,7 +88,6 @@ GRAPH_ONLY_TOPICS = (
     common.GRADIENT_COMMAND,
     common.APPLIED_GRADIENT,
     common.GROUND_TRUTH,
-    common.COIL_CURRENTS,
 )
 
 #: History depth of the recorder's subscriptions. The graph does not wait for the recorder,

@@ -54,6 +54,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from ..errors import MicrorobotError
+from ..security import security_check
 from .executor import LeanExecutor
 from .intra import IntraProcessBus
 
@@ -70,6 +71,8 @@ DIAGNOSTICS = "diagnostics"
 FALCON_POSE = "falcon/pose"
 FALCON_BUTTONS = "falcon/buttons"
 FALCON_FORCE_COMMAND = "falcon/force_command"
+#: The Falcon's operating state, CRTK-style (diagnostic_msgs/DiagnosticStatus, latched).
+FALCON_STATE = "falcon/state"
 #: The vessel phantom for RViz (plant_simulator with a phantom); not recorded: the phantom file
 #: is the record.
 VESSEL_MARKERS = "vessel/markers"
@@ -88,6 +91,7 @@ TOPIC_TYPES: dict[str, str] = {
     COIL_CURRENTS: "sensor_msgs/msg/JointState",
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    FALCON_STATE: "diagnostic_msgs/msg/DiagnosticStatus",
 }
 
 VESSEL_FRAME = "vessel"
@@ -119,6 +123,12 @@ LATEST_QOS = _reliable(1, transient_local=False)
 CLOCK_QOS = _reliable(10, transient_local=False)
 #: Latched: RViz started at any time gets the phantom.
 MARKERS_QOS = _reliable(1, transient_local=True)
+#: Actuation outputs for a hardware bridge (``coil_currents``): reliable and volatile, no
+#: history replayed to a subscriber matched late. Each sample's DDS publication sequence number
+#: (the subscriber's message info) numbers it; the deadline contract is in the README.
+ACTUATION_QOS = _reliable(100, transient_local=False)
+#: A state that holds until it changes (the Falcon's operating state): the last one, latched.
+LATCHED_QOS = _reliable(1, transient_local=True)
 DIAGNOSTICS_QOS = _reliable(10, transient_local=False)
 
 EXIT_CONFIG = 2
@@ -312,6 +322,9 @@ def _timed(node: Node, topic: str, callback: Callable) -> Callable:
 
 
 def _declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
+    # Read once, at start, by every node: a set at run time is refused (rclpy answers
+    # "read-only"), never accepted and ignored.
+    descriptor.read_only = True
     try:
         return node.declare_parameter(name, default, descriptor).value
     except rclpy.exceptions.InvalidParameterTypeException:
@@ -682,10 +695,18 @@ def run(
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except rclpy._rclpy_pybind11.RCLError as exc:
-        # A malformed --ros-args or parameter file: rcl's message, first line only.
+        # A malformed --ros-args or parameter file: rcl's message, first line only; or security
+        # asked of a middleware without it (rcl says only "error not set").
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else "bad --ros-args"
-        print(f"{name}: error: {first}", file=sys.stderr)
+        line, _ = security_check()
+        print(f"{name}: error: {line or first}", file=sys.stderr)
         return EXIT_CONFIG
+    line, go_on = security_check()
+    if line:
+        print(f"{name}: {'warning' if go_on else 'error'}: {line}", file=sys.stderr)
+        if not go_on:
+            rclpy.try_shutdown()
+            return EXIT_CONFIG
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     nodes: list[Node] = []
     status = 0
@@ -714,6 +735,10 @@ def run(
         pass
     except MicrorobotError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
+        status = EXIT_CONFIG
+    except rclpy.exceptions.ParameterException as exc:
+        # rclpy's own parameters (use_sim_time:=maybe) are declared before ours can say so.
+        print(f"{name}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         status = EXIT_CONFIG
     finally:
         # Every node's last words first (the coil driver's zero gradient reaches a composed

@@ -20,6 +20,19 @@ against the sampled loop's delay margin; ``max_latency`` may only lower it). Oth
 estimate is predicted from its stamp to the instant the command acts (now plus
 ``actuation_latency``) through the commands this node sent, and the reference is taken there:
 the latency measured on the stamps is compensated.
+
+**Supervision** (:class:`~microrobot_control.supervisor.Supervisor`, in both modes, by the
+stamps): every measurement passes the plausibility gate, the frozen-camera check and, with
+``phantom_file``, the lumen check; a frame stamped in the future is dropped (wall time). Every
+command is preceded by the estimate bound, the runaway check and (wall time) the latency check.
+A fault latches: diagnostics ERROR with its cause; on wall time the controller sends one zero
+and then no command at all, so that the coil driver's watchdog zeroes the gradient at once and
+latches its own fault, ramping the coils down (lock-step answers every step with zero, the
+simulation must go on). ``~/reset`` (std_srvs/Trigger) clears the fault and restarts the
+integral. Wall time also watches the coil driver: a command left without its
+``applied_gradient`` for ``coil_driver_timeout`` (a driver dead or hung: kill -9, SIGSTOP) is a
+fault, reported (the coils are then beyond software's reach: the amplifiers need a watchdog of
+their own).
 """
 
 from __future__ import annotations
@@ -27,19 +40,23 @@ from __future__ import annotations
 import bisect
 import struct
 import sys
+import time
 
 import numpy as np
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from ..bags import parse_reference
 from ..certificates import controller_checks
 from ..config import AXES
 from ..controller import TrackingController
+from ..errors import MicrorobotError
 from ..gains import controller_section
 from ..observer import InputTimeline
+from ..supervisor import Supervisor, SupervisorError, SupervisorLimits
 from ..telemetry import LoopTelemetry
 from . import common
 
@@ -145,6 +162,34 @@ class ControllerNode(Node):
             "lock-step, from the measurement's stamp (the plant's timing model latency); wall "
             "time, from publishing the command",
         )
+        supervision = {
+            name: common.declare_float(self, name, default, text, low=0.0, high=high)
+            for name, default, text, high in (
+                ("runaway_error", 5e-3, "supervisor: tracking error bound [m]", 1.0),
+                ("runaway_time", 0.2, "supervisor: beyond runaway_error this long: fault [s]", 60),
+                ("gate_time", 0.03, "supervisor: implausible frames this long: fault [s]", 10.0),
+                ("n_sigma", 8.0, "supervisor: noise allowance of the gate [std devs]", 100.0),
+                ("estimate_bound", 1e-3, "supervisor: estimate to measurement bound [m]", 1.0),
+                ("max_flow_speed", 0.0, "supervisor: fastest flow expected [m/s]", 10.0),
+                ("late_time", 0.1, "supervisor: late in every frame this long: fault [s]", 60),
+                ("future_tolerance", 0.05, "wall time: drop frames this far ahead [s]", 10.0),
+                ("coil_driver_timeout", 0.04, "wall time: unanswered command: fault [s]", 10.0),
+            )
+        }
+        frozen_frames = common.declare_int(
+            self,
+            "frozen_frames",
+            5,
+            "supervisor: this many identical positions in a row are a frozen camera (0: off)",
+            low=0,
+            high=1000,
+        )
+        phantom_file = common.declare_str(
+            self,
+            "phantom_file",
+            "",
+            "supervisor: vessel phantom whose lumen the robot must stay in ('' = no lumen check)",
+        )
         keys = []
         for a in AXES:
             keys += [
@@ -195,6 +240,10 @@ class ControllerNode(Node):
         )
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
         self.telemetry = LoopTelemetry(frame_period_s=self.dt, wall_stamps=not self.lockstep)
+        self.supervisor = self._supervisor(
+            gains, scenario, supervision, frozen_frames, phantom_file
+        )
+        self.coil_driver_timeout_ns = round(supervision["coil_driver_timeout"] * 1e9)
 
         self.pub = common.make_publisher(
             self, Vector3Stamped, common.GRADIENT_COMMAND, common.CHAIN_QOS
@@ -229,6 +278,8 @@ class ControllerNode(Node):
         )
         self.reference = ReferenceBuffer(keep_ns=int(1e9))
         self.estimates: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.dropped: set[int] = set()  # wall time: stamps of frames the supervisor dropped
+        self.waiting: tuple[int, tuple[np.ndarray, np.ndarray]] | None = None  # wall time
         self.measurements: dict[int, np.ndarray] = {}
         self.last_stamp: int | None = None
         self.last_msg: Vector3Stamped | None = None
@@ -247,11 +298,96 @@ class ControllerNode(Node):
         self.fault_log = common.FaultLog(self.get_logger(), prefix="zero gradient: ")
         self.input_log = common.FaultLog(self.get_logger())
         self.hold: np.ndarray | None = None
+        self.count.update(supervisor_dropped=0, faults=0, resets=0)
+        # monotonic [ns]: the oldest command sent since the coil driver last answered
+        self.unanswered_since: int | None = None
+        self.create_service(Trigger, "~/reset", self.on_reset)
+        if not self.lockstep:
+            common.make_subscription(
+                self, Vector3Stamped, common.APPLIED_GRADIENT, self.on_applied, common.LATEST_QOS
+            )
+            self.create_timer(0.01, self.watch_coil_driver)
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"controller ready ({'lock-step, sim time' if self.lockstep else 'wall time'}), "
             f"u_max = {gains.u_max:.5g} T/m, certified delay {self.certified_delay * 1e3:g} ms"
         )
+
+    def _supervisor(self, gains, scenario, opts, frozen_frames, phantom_file) -> Supervisor:
+        """The gates, from the physics: the noise of the scenario; the fastest the robot can
+        move, its terminal speed a v = b u_max + |g| under the largest force and gravity (plus
+        the flow the lab expects); the certified delay."""
+        gravity = float(np.max(np.abs(scenario.gravity)))
+        lumen = workspace = None
+        if phantom_file:
+            from ..vessel import load_phantom
+
+            try:
+                phantom = load_phantom(phantom_file)
+            except MicrorobotError as exc:
+                raise common.NodeConfigError(str(exc)) from None
+            lumen = phantom.signed_distance
+            low, high = phantom.bounds()
+            margin = opts["runaway_error"]
+            workspace = (np.asarray(low) - margin, np.asarray(high) + margin)
+        try:
+            return Supervisor(
+                SupervisorLimits(
+                    noise_std=scenario.noise_std,
+                    max_speed=(gains.b * gains.u_max + gravity) / gains.a + opts["max_flow_speed"],
+                    n_sigma=opts["n_sigma"],
+                    gate_time=opts["gate_time"],
+                    frozen_frames=frozen_frames,
+                    estimate_bound=opts["estimate_bound"],
+                    workspace=workspace,
+                    lumen=lumen,
+                    lumen_tolerance=opts["n_sigma"] * scenario.noise_std,
+                    runaway_error=opts["runaway_error"],
+                    runaway_time=opts["runaway_time"],
+                    latency_limit=self.max_latency_ns * 1e-9,
+                    late_time=opts["late_time"],
+                    future_tolerance=opts["future_tolerance"],
+                )
+            )
+        except SupervisorError as exc:
+            raise common.NodeConfigError(str(exc)) from None
+
+    def on_reset(self, request, response):
+        cleared = self.supervisor.reset()
+        self.controller.reset()
+        self.estimates.clear()
+        self.measurements.clear()
+        self.unanswered_since = None
+        self.fault = ""
+        self.count["resets"] += 1
+        what = cleared.message() if cleared else "no fault was latched"
+        response.success, response.message = True, f"reset ({what}); integral restarted"
+        self.get_logger().info(response.message)
+        return response
+
+    def on_applied(self, msg: Vector3Stamped) -> None:
+        self.unanswered_since = None  # the driver is alive and answering
+
+    def watch_coil_driver(self) -> None:
+        """Wall time: a command unanswered for ``coil_driver_timeout`` is a fault."""
+        since = self.unanswered_since
+        if since is None or not self.supervisor.ok:
+            return
+        if time.monotonic_ns() - since > self.coil_driver_timeout_ns:
+            waited = (time.monotonic_ns() - since) * 1e-6
+            self.latched(
+                "coil driver silent", f"no applied_gradient {waited:.0f} ms after a command"
+            )
+
+    def latched(self, cause: str, detail: str) -> None:
+        self.supervisor.latch(cause, detail, self.get_clock().now().nanoseconds)
+        self.report_fault()
+
+    def report_fault(self) -> None:
+        message = f"fault latched: {self.supervisor.latched.message()}"
+        if message != self.fault:
+            self.get_logger().error(f"{message}; commanding zero, waiting for a reset")
+            self.fault = message
 
     # -- inputs ------------------------------------------------------------------------------
     def on_reference(self, data: bytes) -> None:
@@ -279,9 +415,28 @@ class ControllerNode(Node):
         # estimate come from two publishers, in no fixed order; dropping a measurement that
         # came second left the controller with older and older ones until it zeroed the coils
         # for "no fresh measurement" (47 times in 15 s of a loaded 100 Hz run).
-        self.measurements[stamp] = np.array([msg.point.x, msg.point.y, msg.point.z])
+        y = np.array([msg.point.x, msg.point.y, msg.point.z])
+        if not self.lockstep:
+            if not self.supervisor.admit(stamp, y, now=self.get_clock().now().nanoseconds):
+                if not self.supervisor.ok:
+                    self.report_fault()
+                    return
+                self.count["supervisor_dropped"] += 1
+                self.dropped.add(stamp)
+                if len(self.dropped) > 64:
+                    self.dropped.discard(min(self.dropped))
+                if self.waiting is not None and self.waiting[0] == stamp:
+                    self.estimates[stamp] = self.waiting[1]
+                    self.waiting = None
+                    self.command_latest(stamp)  # zero: its frame was dropped
+                return
+        self.measurements[stamp] = y
         if self.lockstep:
             self.process()
+        elif self.waiting is not None and self.waiting[0] == stamp:
+            self.estimates[stamp] = self.waiting[1]
+            self.waiting = None
+            self.command_latest(stamp)
 
     def on_estimate(self, msg: Odometry) -> None:
         stamp = common.stamp_to_ns(msg.header.stamp)
@@ -292,11 +447,18 @@ class ControllerNode(Node):
             return
         pos = msg.pose.pose.position
         vel = msg.twist.twist.linear
-        self.estimates[stamp] = (np.array([pos.x, pos.y, pos.z]), np.array([vel.x, vel.y, vel.z]))
+        estimate = (np.array([pos.x, pos.y, pos.z]), np.array([vel.x, vel.y, vel.z]))
         if self.lockstep:
+            self.estimates[stamp] = estimate
             self.process()
-        else:
+        elif stamp in self.measurements or stamp in self.dropped:
+            self.estimates[stamp] = estimate
             self.command_latest(stamp)
+        else:
+            # Its measurement is not here yet (two publishers, no fixed order): the estimate is
+            # used once the supervisor has seen that measurement, never before (an implausible
+            # frame's estimate once went out at full force ahead of its frame's refusal).
+            self.waiting = (stamp, estimate)
 
     # -- computing ---------------------------------------------------------------------------
     def process(self) -> None:
@@ -310,6 +472,13 @@ class ControllerNode(Node):
                 return
             p_hat, v_hat = self.estimates.pop(stamp)
             self.measurements.pop(stamp)
+            if not self.supervisor.admit(stamp, y):
+                self.count["supervisor_dropped"] += self.supervisor.ok
+                self.zero(stamp, "measurement dropped by the supervisor")
+                continue
+            if not self.supervisor.check(stamp, y, p_hat, self.reference.at(stamp)[0]):
+                self.zero(stamp, "fault latched")
+                continue
             # The estimate at the instant the command acts, through the commands on their way;
             # the integral over the time since the last frame, at most a period (a frame that
             # never came adds nothing).
@@ -339,6 +508,11 @@ class ControllerNode(Node):
         """Wall time: the newest estimate with the newest measurement and reference."""
         p_hat, v_hat = self.estimates.pop(stamp)
         self.estimates.clear()
+        if not self.supervisor.ok:
+            return  # latched: silent, so that the coil driver ramps the coils down
+        if stamp in self.dropped:
+            self.zero(stamp, "measurement dropped by the supervisor")
+            return
         fault = ""
         y = None
         if self.measurements:
@@ -374,12 +548,16 @@ class ControllerNode(Node):
             fault, detail = "estimate stale", f"{latency * 1e-9:.4f} s"
         # The certificate covers the delay from the measurement to the coils acting.
         to_act = latency + self.latency_ns
-        if not fault and to_act > self.max_latency_ns:
+        if not fault and not self.supervisor.timely(stamp, to_act * 1e-9):
             self.count["late_estimates"] += 1
             fault = "latency beyond the certified delay"
             detail = f"{to_act * 1e-6:.2f} ms > {self.max_latency_ns * 1e-6:g} ms"
         if fault:
             self.zero(stamp, fault, detail)
+            return
+        ref_measured = self.hold if newest is None else self.reference.at(stamp)
+        if not self.supervisor.check(stamp, y, p_hat, ref_measured[0]):
+            self.zero(stamp, "fault latched")
             return
         # The integral advances by one period per command whatever the time since the last one
         # (frames skipped or lost add nothing: no windup from inputs that never came).
@@ -390,7 +568,6 @@ class ControllerNode(Node):
             a, b, gravity = self.model
             self.sent.propagate(state, stamp, act, a, b, gravity)
         ref = self.hold if newest is None else self.reference.at(act)
-        ref_measured = self.hold if newest is None else self.reference.at(stamp)
         self.command(
             stamp, state[:, 0], state[:, 1], y, ref, dt=dt, p_d_measured=ref_measured[0], act=act
         )
@@ -421,7 +598,10 @@ class ControllerNode(Node):
         self.reference.forget_before(stamp)
 
     def zero(self, stamp: int, kind: str, detail: str = "") -> None:
-        self.fault = self.fault_log(kind, detail)
+        if self.supervisor.ok:
+            self.fault = self.fault_log(kind, detail)
+        else:
+            self.report_fault()
         self.count["zero_commands"] += 1
         self.publish(stamp, np.zeros(3))
         if not self.lockstep:
@@ -434,6 +614,8 @@ class ControllerNode(Node):
         self.last_stamp = stamp
         self.last_msg = msg
         self.count["commands"] += 1
+        if not self.lockstep and self.unanswered_since is None:
+            self.unanswered_since = time.monotonic_ns()
 
     def publish_diagnostics(self) -> None:
         # WARN while saturating (in the last period), ERROR while refusing inputs.
@@ -441,7 +623,13 @@ class ControllerNode(Node):
         self._saturated_reported = self.count["saturated"]
         level = common.ERROR if self.fault else (common.WARN if saturating else common.OK)
         message = self.fault or ("saturating" if saturating else "tracking")
-        self.diag_pub.publish(common.diagnostics_message(self, level, message, self.count))
+        latched = self.supervisor.latched
+        if latched is not None:
+            level, message = common.ERROR, f"fault latched: {latched.message()}"
+        values = dict(
+            self.count, **self.supervisor.counts, fault=latched.message() if latched else ""
+        )
+        self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:

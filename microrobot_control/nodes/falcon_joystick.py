@@ -29,9 +29,15 @@ in wall time. ``device: falcon`` opens a real Falcon over pyftdi and uploads ``f
 
 Loss of the device (unplugged, timeouts, USB errors): the reference is held and brought to rest
 smoothly by the filter, diagnostics report the fault, and the connection is retried every
-``retry_period``; no traceback. Before the first homed sample the reference is the filter's
-start, ``start_position`` (the robot's injection point): the desired point then moves from the
-robot to the grip's mapped point within the filter's bounds, never by a jump.
+``retry_period``; no traceback. Back from a loss, the device is **paused**: the reference stays
+where it came to rest until the operator re-engages by pressing ``engage_button``; the mapping
+is then re-indexed so that the grip, wherever it is now, maps to that point (the reference does
+not jump). ``falcon/state`` (diagnostic_msgs/DiagnosticStatus, latched) gives the operating
+state in the CRTK manner: ``message`` DISABLED (not streaming yet), ENABLED, PAUSED or FAULT,
+and the values ``is_homed`` and ``is_busy`` (homing). Before the first homed sample the
+reference is the filter's start, ``start_position`` (the robot's injection point): the desired
+point then moves from the robot to the grip's mapped point within the filter's bounds, never by
+a jump.
 """
 
 from __future__ import annotations
@@ -53,7 +59,7 @@ from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
 from ..falcon import EmulatedFalcon, FalconDevice, FalconError, HomingState
 from ..haptics import HapticGuidance, HapticSettings
-from ..joystick import CENTER_BUTTON, WorkspaceMapping
+from ..joystick import BUTTON_MASK, CENTER_BUTTON, WorkspaceMapping
 from ..loop_clock import Cycle, DeadlineGrid
 from ..reference_filter import ReferenceFilter, bounds_from_force_limit
 from ..synthetic_operator import SyntheticOperator
@@ -218,6 +224,24 @@ class FalconJoystick(Node):
             1.0,
             "reconnect to a lost Falcon every [s]",
             low=0.05,
+            high=60.0,
+        )
+        self.engage_button = common.declare_int(
+            self,
+            "engage_button",
+            0x01,
+            "bitmask of the grip button that re-engages the operator after a reconnect (not "
+            "the clutch's)",
+            low=1,
+            high=BUTTON_MASK,
+        )
+        self.emulated_engage_after = common.declare_float(
+            self,
+            "emulated_engage_after",
+            0.5,
+            "emulated: the scripted operator presses engage_button this long after a "
+            "reconnect [s] (0: never)",
+            low=0.0,
             high=60.0,
         )
         self.index_on_start = common.declare_bool(
@@ -392,12 +416,19 @@ class FalconJoystick(Node):
         self.force = np.zeros(3)
         self.last_grip: np.ndarray | None = None
         self.engaged = False
+        self.paused = False  # back from a loss, until the operator re-engages
+        self.reconnected_at: float | None = None
         self.last_buttons = 0
         self._ref_cdr: CdrTemplate | None = None
+        self.state_pub = common.make_publisher(
+            self, common.DiagnosticStatus, common.FALCON_STATE, common.LATCHED_QOS
+        )
+        self.published_state = ""
         self.count = {
             "cycles": 0,
             "lost": 0,
             "reconnects": 0,
+            "re_engaged": 0,
             "held": 0,
             "overruns": 0,  # cycles that ran after one or more were missed
             "missed_cycles": 0,  # deadlines that passed without a cycle (a longer step)
@@ -427,13 +458,24 @@ class FalconJoystick(Node):
         if self.device_kind == "emulated":
             emulator = EmulatedFalcon(
                 hand=self.hand,
-                buttons=self.operator.buttons,
+                buttons=self._emulated_buttons,
                 # The operator's script runs on wall time from the start of streaming.
                 clock=lambda: time.monotonic() - self.started_wall,
                 firmware_loaded=not self.firmware_file,
             )
             return FalconDevice(emulator)
         return FalconDevice.usb(index=self.usb_index)
+
+    def _emulated_buttons(self, t: float) -> int:
+        """The scripted operator's buttons, and the engage button pressed for 0.1 s
+        ``emulated_engage_after`` after a reconnect (what an operator does)."""
+        buttons = int(self.operator.buttons(t))
+        at = self.reconnected_at
+        if at is not None and self.emulated_engage_after > 0.0:
+            since = time.monotonic() - at - self.emulated_engage_after
+            if 0.0 <= since < 0.1:
+                buttons |= self.engage_button
+        return buttons
 
     def connect(self) -> None:
         """Open the device (and load the firmware if needed); on failure, retry later."""
@@ -463,7 +505,12 @@ class FalconJoystick(Node):
             return
         if self.count["lost"]:
             self.count["reconnects"] += 1
-            self.get_logger().info("Falcon reconnected")
+            self.paused = True
+            self.reconnected_at = time.monotonic()
+            self.get_logger().info(
+                "Falcon reconnected: paused, the reference held until the operator presses "
+                f"the engage button (0x{self.engage_button:x})"
+            )
         self.device = device
         self.engaged = False
         self.fault = ""
@@ -532,6 +579,7 @@ class FalconJoystick(Node):
         self.connect()
 
     def tick(self, cycle: Cycle, now: float) -> None:
+        self.publish_state()
         elapsed = now - self.started_wall
         if self.duration > 0.0 and elapsed >= self.duration:
             self.done = True
@@ -569,11 +617,22 @@ class FalconJoystick(Node):
             self.hold(stamp, dt)
             return
         if not self.engaged:
+            if self.paused:
+                if not state.buttons & self.engage_button:
+                    self.force = np.zeros(3)
+                    self.hold(stamp, dt)
+                    return
+                # Re-engaged: the grip, wherever the operator holds it now, maps to where the
+                # reference came to rest; the filter goes on from its own state.
+                self.paused = False
+                self.count["re_engaged"] += 1
+                self.mapping.index(grip, self.filter.state[0])
+                self.get_logger().info("operator re-engaged")
+            elif self.index_on_start:
+                self.mapping.index(grip, self.start_position)
             # The filter goes on from its own state (at rest at the start; after a loss,
             # wherever its hold has brought it): no jump in p_d' or p_d'' on re-engaging.
             self.engaged = True
-            if self.index_on_start:
-                self.mapping.index(grip, self.start_position)
         target = self.mapping.update(grip, state.buttons)
         p, v, a = self.filter.step(target, dt)
         self.publish_reference(stamp, p, v, a)
@@ -665,7 +724,41 @@ class FalconJoystick(Node):
             self.device = None
         self.get_logger().info("falcon joystick stopped: zero force sent")
 
+    def operating_state(self) -> tuple[str, bool, bool]:
+        """CRTK-style: (DISABLED | ENABLED | PAUSED | FAULT, is_homed, is_busy)."""
+        device = self.device
+        homed = device is not None and device.homing is HomingState.HOMED
+        busy = device is not None and not homed
+        if not self.ready:
+            return "DISABLED", homed, busy
+        if self.fault:
+            return "FAULT", homed, busy
+        if self.paused:
+            return "PAUSED", homed, busy
+        return "ENABLED", homed, busy
+
+    def publish_state(self, *, force: bool = False) -> None:
+        state, homed, busy = self.operating_state()
+        key = f"{state}/{homed}/{busy}"
+        if key == self.published_state and not force:
+            return
+        self.published_state = key
+        level = {"FAULT": common.ERROR, "PAUSED": common.WARN}.get(state, common.OK)
+        self.state_pub.publish(
+            common.DiagnosticStatus(
+                level=bytes([level]) if isinstance(level, int) else level,
+                name=self.get_fully_qualified_name(),
+                message=state,
+                hardware_id="novint_falcon",
+                values=[
+                    common.KeyValue(key="is_homed", value=str(homed).lower()),
+                    common.KeyValue(key="is_busy", value=str(busy).lower()),
+                ],
+            )
+        )
+
     def publish_diagnostics(self) -> None:
+        self.publish_state()
         t0, k0 = self.rate_window
         now = time.monotonic()
         rate = (self.count["cycles"] - k0) / max(now - t0, 1e-9)
@@ -685,6 +778,8 @@ class FalconJoystick(Node):
             level, message = common.OK, "waiting for the graph"
         elif self.fault:
             level, message = common.ERROR, f"device lost: {self.fault}"
+        elif self.paused:
+            level, message = common.WARN, "paused: press the engage button to go on"
         elif device is not None and device.homing is not HomingState.HOMED:
             level, message = common.WARN, "homing: move the grip through its range"
         elif rate < 0.9 * self.rate_hz:

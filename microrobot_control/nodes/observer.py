@@ -16,7 +16,8 @@ arrive in, so a run is reproducible bit for bit. The gains must pass Theorem 1 a
 certificate of every gap up to ``max_gap``. On wall time each applied gradient acts from the
 instant it is received (on this node's clock, the stamps' clock on one host) until the next,
 and counts as zero once it is older than ``applied_gradient_timeout`` (the coil driver's own
-deadline).
+deadline); a measurement stamped more than ``future_tolerance`` ahead of this node's clock is
+dropped, so that one bad stamp cannot make every real frame "older than the last".
 """
 
 from __future__ import annotations
@@ -63,6 +64,18 @@ class ObserverNode(Node):
             "wall-time mode: an applied gradient older than this [s] counts as zero",
             low=1e-4,
             high=10.0,
+        )
+        self.future_tolerance_ns = round(
+            common.declare_float(
+                self,
+                "future_tolerance",
+                0.05,
+                "wall time: a measurement stamped further ahead of the node's clock than this "
+                "[s] is dropped (one bad stamp must not make every real frame look old)",
+                low=0.0,
+                high=10.0,
+            )
+            * 1e9
         )
         max_gap = common.declare_float(
             self,
@@ -145,10 +158,13 @@ class ObserverNode(Node):
         self.last_stamp: int | None = None
         self.last_msg: Odometry | None = None
         self.latest_applied: tuple[int, np.ndarray] | None = None
+        self.untrusted = False  # another publisher on applied_gradient
         self.count = {
             "estimates": 0,
             "refused_measurements": 0,
             "refused_gradients": 0,
+            "future_measurements": 0,
+            "foreign_applied": 0,
             "duplicates": 0,
             "skipped_measurements": 0,
             "restarts": 0,
@@ -166,6 +182,13 @@ class ObserverNode(Node):
         stamp = common.stamp_to_ns(msg.header.stamp)
         if not np.isfinite(y).all():
             self.count["refused_measurements"] += 1
+            return
+        if self.untrusted:
+            return
+        if not self.lockstep and stamp - self.get_clock().now().nanoseconds > (
+            self.future_tolerance_ns
+        ):
+            self.count["future_measurements"] += 1
             return
         if self.last_stamp is not None and stamp <= self.last_stamp:
             if stamp == self.last_stamp and self.last_msg is not None:
@@ -185,6 +208,14 @@ class ObserverNode(Node):
         self.process()
 
     def on_applied(self, msg: Vector3Stamped) -> None:
+        # rclpy gives no publisher per message: with a second publisher on the topic no
+        # applied gradient can be trusted, and no estimate is published while it lasts (the
+        # controller then has none and stops commanding; the coil driver ramps down).
+        if self.count_publishers(common.APPLIED_GRADIENT) > 1:
+            self.count["foreign_applied"] += 1
+            self.untrusted = True
+            return
+        self.untrusted = False
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         stamp = common.stamp_to_ns(msg.header.stamp)
         if not np.isfinite(u).all():
@@ -243,9 +274,18 @@ class ObserverNode(Node):
         self.count["estimates"] += 1
 
     def publish_diagnostics(self) -> None:
-        refused = self.count["refused_measurements"] + self.count["refused_gradients"]
+        refused = (
+            self.count["refused_measurements"]
+            + self.count["refused_gradients"]
+            + self.count["future_measurements"]
+        )
         level = common.WARN if refused else common.OK
-        message = f"{refused} non-finite inputs refused" if refused else "estimating"
+        message = (
+            f"{refused} inputs refused (non-finite or from the future)" if refused else "estimating"
+        )
+        if self.untrusted:
+            level = common.ERROR
+            message = "another publisher on applied_gradient: no estimate while it lasts"
         self.diag_pub.publish(common.diagnostics_message(self, level, message, self.count))
 
 

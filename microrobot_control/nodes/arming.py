@@ -1,0 +1,130 @@
+"""``arming``: the operator's commands to the actuation stage, from a shell.
+
+``python -m microrobot_control.nodes.arming activate`` configures the coil driver (a lifecycle
+node) if it is unconfigured and activates it, retrying while activation is refused (the driver
+refuses until it sees exactly one controller publishing ``gradient_command``) up to
+``--timeout``. ``deactivate`` ramps it down. ``reset`` clears latched faults: the controller's
+first (so that it commands again), then the coil driver's (which re-arms with the controller it
+then sees and ramps up). ``state`` prints the coil driver's lifecycle state.
+
+Exit status: 0 done, 1 refused or timed out (one line saying why), 2 bad arguments.
+``scripts/run_graph`` activates the coil driver once the chain is up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import rclpy
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from std_srvs.srv import Trigger
+
+
+def _call(node, client, request, deadline: float):
+    if not client.wait_for_service(timeout_sec=max(deadline - time.monotonic(), 0.0)):
+        return None
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(node, future, timeout_sec=max(deadline - time.monotonic(), 0))
+    return future.result() if future.done() else None
+
+
+def _state(node, target: str, deadline: float) -> int | None:
+    client = node.create_client(GetState, f"{target}/get_state")
+    result = _call(node, client, GetState.Request(), deadline)
+    return None if result is None else result.current_state.id
+
+
+def _transition(node, target: str, transition: int, deadline: float) -> bool | None:
+    client = node.create_client(ChangeState, f"{target}/change_state")
+    request = ChangeState.Request()
+    request.transition.id = transition
+    result = _call(node, client, request, deadline)
+    return None if result is None else bool(result.success)
+
+
+def twice(node, target: str) -> str:
+    """'' unless two nodes answer to ``target`` (another graph in the domain)."""
+    time.sleep(0.5)  # let discovery show the graph
+    name = target.rsplit("/", 1)[-1]
+    found = [n for n, _ in node.get_node_names_and_namespaces() if n == name]
+    if len(found) > 1:
+        return f"{len(found)} nodes named {name} in this domain (another graph?): arming neither"
+    return ""
+
+
+def activate(node, target: str, deadline: float) -> str:
+    """'' when ``target`` is active, else why not."""
+    why = twice(node, target)
+    if why:
+        return why
+    while True:
+        state = _state(node, target, deadline)
+        if state is None:
+            return f"no lifecycle node {target} answered"
+        if state == State.PRIMARY_STATE_ACTIVE:
+            return ""
+        if state == State.PRIMARY_STATE_UNCONFIGURED:
+            if not _transition(node, target, Transition.TRANSITION_CONFIGURE, deadline):
+                return f"{target} refused to configure"
+            continue
+        if state == State.PRIMARY_STATE_INACTIVE:
+            if _transition(node, target, Transition.TRANSITION_ACTIVATE, deadline):
+                return ""
+            if time.monotonic() >= deadline:
+                return f"{target} refused to arm (its log says why)"
+            time.sleep(0.2)  # refused: not yet exactly one controller in sight
+            continue
+        return f"{target} is in lifecycle state {state}, cannot activate"
+
+
+def main(args: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="arming", description=__doc__.split("\n\n")[1])
+    parser.add_argument("command", choices=("activate", "deactivate", "reset", "state"))
+    parser.add_argument("--node", default="coil_driver", help="the coil driver's name")
+    parser.add_argument("--controller", default="controller", help="the controller's name")
+    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait [s]")
+    opts = parser.parse_args(sys.argv[1:] if args is None else args)
+    rclpy.init()
+    node = rclpy.create_node("arming")
+    deadline = time.monotonic() + opts.timeout
+    why = ""
+    try:
+        if opts.command == "activate":
+            why = activate(node, opts.node, deadline)
+        elif opts.command == "deactivate":
+            done = _transition(node, opts.node, Transition.TRANSITION_DEACTIVATE, deadline)
+            why = "" if done else f"{opts.node} did not deactivate"
+        elif opts.command == "state":
+            state = _state(node, opts.node, deadline)
+            why = "" if state is not None else f"no lifecycle node {opts.node} answered"
+            if state is not None:
+                print(f"{opts.node}: lifecycle state {state}")
+        else:
+            for target in (opts.controller, opts.node):
+                client = node.create_client(Trigger, f"{target}/reset")
+                result = _call(node, client, Trigger.Request(), deadline)
+                if result is None:
+                    why = f"no {target}/reset service answered"
+                    break
+                print(f"{target}: {result.message}")
+                if not result.success:
+                    why = f"{target} refused the reset: {result.message}"
+                    break
+    except KeyboardInterrupt:
+        why = "interrupted"
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    if why:
+        print(f"arming: {opts.command}: {why}", file=sys.stderr)
+        return 1
+    if opts.command in ("activate", "deactivate"):
+        print(f"arming: {opts.node} {opts.command}d")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
