@@ -344,6 +344,7 @@ def test_a_10_mm_jump_latches_zeroes_and_ramps_the_coils_down_until_a_reset(rig_
     assert rig.wait(lambda: latched_in_log(chain, "controller", "implausible"), 2.0), chain.log(
         "controller"
     )
+    print(f"10 mm jump: latched {(time.monotonic() - t_jump) * 1e3:.0f} ms after it began")
     time.sleep(0.3)
     rig.fault = None
     commands = rig.since(rig.commands, t_jump)
@@ -385,6 +386,29 @@ def test_a_frozen_camera_latches(rig_and_chain):
     print(f"frozen camera latched after {detected * 1e3:.0f} ms")
 
 
+def test_a_late_subscriber_to_coil_currents_gets_no_old_setpoints(rig_and_chain):
+    rig, chain = rig_and_chain
+    running_clean(rig, chain)
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    got = []
+    asked = QoSProfile(
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,  # asks for history: none is offered
+    )
+    for qos in (asked, QoSProfile(depth=1000)):
+        rig.node.create_subscription(
+            JointState,
+            common.COIL_CURRENTS,
+            lambda m: got.append((time.time_ns() - common.stamp_to_ns(m.header.stamp)) * 1e-9),
+            qos,
+        )
+    time.sleep(1.0)
+    assert got, "the volatile late subscriber gets the new setpoints"
+    assert max(got[:20]) < 0.2, got[:20]  # fresh ones only: no second of history replayed
+
+
 def test_a_second_publisher_on_gradient_command_is_a_fault_and_never_obeyed(rig_and_chain):
     rig, chain = rig_and_chain
     running_clean(rig, chain)
@@ -405,6 +429,7 @@ def test_a_second_publisher_on_gradient_command_is_a_fault_and_never_obeyed(rig_
     rig.node.destroy_timer(timer)
     applied = rig.since(rig.applied, t0)
     obeyed = sum(np.allclose(u, forged) for _, _, u in applied)
+    print(f"forged gradient_command: {obeyed} of {len(applied)} applied gradients obeyed it")
     assert obeyed == 0, f"{obeyed} of {len(applied)} applied gradients were the forged ones"
     assert ramped_down(rig, t0, within=2.0)
 

@@ -432,6 +432,33 @@ def test_coil_driver_wall_time_refuses_the_future_and_stamps_its_last_zero_now(
     np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
 
 
+def test_coil_driver_wall_time_never_allocates_at_a_stale_position(graph: Graph) -> None:
+    driver = graph.add(
+        CoilDriver(
+            context=graph.ctx,
+            parameter_overrides=[NO_RAMP, Parameter("command_timeout", Parameter.Type.DOUBLE, 0.5)],
+        )
+    )
+    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    graph.matched(command, measured)
+    armed(graph, driver)
+    where = [1e-3, 1e-3, 2.5e-3]
+    seen = graph.now_ns() - 800 * MS  # the last frame before vision was lost
+    measured.publish(point_msg(seen, where))
+    assert graph.spin_until(lambda: driver.position is not None)
+    fresh = graph.now_ns()
+    command.publish(vector_msg(fresh, [0.01, 0.0, 0.0]))
+    assert graph.spin_until(lambda: len(applied) == 1)
+    np.testing.assert_allclose(vec3(applied[0].vector), np.zeros(3), atol=1e-12)
+    assert "measured position stale" in driver.fault
+    # a frame stamped a second ahead does not become the position either
+    measured.publish(point_msg(graph.now_ns() + 1_000 * MS, where))
+    graph.spin_for(0.2)
+    assert driver.position_stamp == seen
+
+
 def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -> None:
     from sensor_msgs.msg import JointState
 

@@ -240,6 +240,7 @@ class CoilDriver(LifecycleNode):
         if self.actuation == "coils":
             self._load_coils(coils_file, phantom_file, bias_field, sample_period)
         self.position: np.ndarray | None = None  # wall time: the newest measurement
+        self.position_stamp = -(2**62)  # [ns] its stamp
         self.join = StampJoin(("command", "position"))  # lock-step
         self.answers = StepAnswers()  # lock-step
         self.level = ArmingLevel(ramp_time)
@@ -472,7 +473,10 @@ class CoilDriver(LifecycleNode):
             n = self.count_publishers(topic)
             if n > mine:
                 foreign.append(f"{n - mine} other publisher(s) on {topic}")
-        self.foreign = "; ".join(foreign)
+        foreign = "; ".join(foreign)
+        if foreign and foreign != self.foreign:
+            self.get_logger().error(foreign)  # said once, in the log too
+        self.foreign = foreign
         if self.foreign:
             self.count["foreign_publishers"] += 1
 
@@ -518,6 +522,11 @@ class CoilDriver(LifecycleNode):
             detail = f"{(now - stamp) * 1e-6:.2f} ms > {self.max_latency * 1e3:g} ms"
         elif self.allocator is not None and self.position is None:
             fault = "no measured position to allocate currents at"
+        elif self.allocator is not None and stamp - self.position_stamp > self.timeout * 1e9:
+            # Currents are allocated where the robot is: a position older than its command by
+            # more than the timeout is no longer that (vision lost, the command forged).
+            fault = "measured position stale"
+            detail = f"{(stamp - self.position_stamp) * 1e-9:.3f} s older than the command"
         if fault:
             self.refuse(stamp, now, fault, detail)
             return
@@ -527,8 +536,10 @@ class CoilDriver(LifecycleNode):
     def on_measurement(self, msg: PointStamped) -> None:
         p = np.array([msg.point.x, msg.point.y, msg.point.z])
         if not self.lockstep:
-            if np.isfinite(p).all():
-                self.position = p
+            stamp = common.stamp_to_ns(msg.header.stamp)
+            ahead = stamp - self.now_ns() > self.future_tolerance * 1e9
+            if np.isfinite(p).all() and not ahead and stamp >= self.position_stamp:
+                self.position, self.position_stamp = p, stamp
             return
         self.on_step_input("position", common.stamp_to_ns(msg.header.stamp), p)
 
@@ -702,7 +713,7 @@ class CoilDriver(LifecycleNode):
         saturating = self.count["saturated"] > getattr(self, "_saturated_reported", 0)
         self._saturated_reported = self.count["saturated"]
         level = common.ERROR if self.fault or self.foreign else common.OK
-        message = self.fault or self.foreign
+        message = "; ".join(m for m in (self.fault, self.foreign) if m)
         if not message:
             if not self.active:
                 level, message = common.WARN, "inactive: not armed, no current"

@@ -21,6 +21,8 @@ QoS choices (documented in the README):
   reliable publisher satisfies. A best-effort publisher there is reported as incompatible.
   Exception: in lock-step the controller subscribes to ``reference`` transient local
   (REFERENCE_QOS), so that samples sent before it matched the source are not lost.
+* ``coil_currents`` (for a hardware bridge): reliable and volatile (ACTUATION_QOS), no
+  history replayed to a late subscriber.
 * ``/clock``: reliable publisher, keep last 10 (rclpy's own time source subscribes best effort,
   which is compatible).
 * ``diagnostics``: reliable, keep last 10.
