@@ -269,9 +269,12 @@ def rig_and_chain(env, tmp_path) -> Iterator[tuple[Rig, Chain]]:
     rig = Rig(ctx)
     chain = Chain(env, tmp_path)
     try:
+        # The camera runs before the coils are armed, as in a lab: the chain's first frames
+        # (its warm-up, once 0.3 s late in a full test run) pass while the driver answers zero.
+        rig.streaming = True
         armed = chain.arm()
         assert armed.returncode == 0, armed.stderr + chain.log("coil_driver")
-        rig.streaming = True
+        time.sleep(1.0)
         yield rig, chain
     finally:
         chain.stop()
