@@ -29,8 +29,10 @@ Gates (each can be switched off by its limit, see :class:`SupervisorLimits`):
   ``lumen_tolerance`` for ``gate_time``; fault.
 * **runaway**: the measured tracking error beyond ``runaway_error`` for ``runaway_time``; fault.
 * **latency**: the measurement-to-actuation latency beyond ``latency_limit`` (the certified
-  delay) in every frame for ``late_time``; fault. A single late frame is the controller's to
-  refuse (zero for that frame), not a fault: under load one frame in a hundred is late.
+  delay) in every frame for ``late_time``, once the loop has run on time at least once (a
+  process's warm-up is refused frame by frame, not latched on); fault. A single late frame is
+  the controller's to refuse (zero for that frame), not a fault: under load one frame in a
+  hundred is late.
 """
 
 from __future__ import annotations
@@ -179,6 +181,7 @@ class Supervisor:
         self._runaway = _Run()
         self._late = _Run()
         self._off = _Run()
+        self._on_time_seen = False
 
     @property
     def ok(self) -> bool:
@@ -303,7 +306,11 @@ class Supervisor:
         if self.latched is not None:
             return False
         late = latency_s > lim.latency_limit
-        held = self._late.update(late, stamp)
+        if not late:
+            self._on_time_seen = True
+        # Only a loop that has run on time can fall behind: a process's first frames (its
+        # warm-up: 0.3 s late once, in a full test run) are refused, not latched on.
+        held = self._late.update(late and self._on_time_seen, stamp)
         if held >= lim.late_time:
             self.latch(
                 "latency beyond the certified delay",

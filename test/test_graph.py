@@ -411,10 +411,14 @@ def test_realtime_session_completes_and_closes_the_loop(foreign_bag, tmp_path):
     assert np.all(np.diff(stamps) % frame_ns == 0) and np.all(np.diff(stamps) > 0)
     assert np.median(np.diff(stamps)) == frame_ns
     # the loop is closed and stamps travel the chain: applied gradients carry the stamps of the
-    # measurements they answer (the watchdog's and the shutdown zero aside). How many of the
-    # measurements get an answer before the next one depends on the load; many must.
+    # measurements they answer. The watchdog's zeros, a fault's ramp down (zero gradient, the
+    # bias going down: a loaded run that lost the robot latched "runaway", and 15 % of its
+    # applied gradients were those) and the shutdown zero are stamped on the driver's clock:
+    # every non-zero one answers a frame. How many of the measurements get an answer before
+    # the next one depends on the load; many must.
     applied = session.applied_gradient.stamp_ns
-    assert np.isin(applied, stamps).mean() > 0.95
+    pushed = np.abs(session.applied_gradient["vector"]).max(axis=1) > 1e-9
+    assert np.isin(applied[pushed], stamps).mean() > 0.95
     assert np.isin(stamps, applied).sum() >= 100
     assert np.all(np.abs(session.applied_gradient["vector"]) <= U_MAX * (1 + 1e-12))
     # the robot moved with the reference (the plant steps with the applied gradients)

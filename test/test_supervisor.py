@@ -143,6 +143,9 @@ def test_workspace_and_lumen():
 
 def test_latency_single_late_frames_are_refused_a_run_of_them_latches():
     sup = make(latency_limit=0.02, late_time=0.1)
+    for k in range(30):  # a warm-up: late from the start, never on time yet: refused only
+        assert not sup.timely((k + 1) * MS, 0.3)
+    assert sup.ok
     for k in range(100):
         late = k % 20 == 0
         assert sup.timely((k + 1) * 10 * MS, 0.025 if late else 0.01) is not late
