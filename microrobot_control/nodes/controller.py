@@ -30,9 +30,9 @@ and then no command at all, so that the coil driver's watchdog zeroes the gradie
 latches its own fault, ramping the coils down (lock-step answers every step with zero, the
 simulation must go on). ``~/reset`` (std_srvs/Trigger) clears the fault and restarts the
 integral. Wall time also watches the coil driver: a command left without its
-``applied_gradient`` for ``coil_driver_timeout`` (a driver dead or hung: kill -9, SIGSTOP) is a
-fault, reported (the coils are then beyond software's reach: the amplifiers need a watchdog of
-their own).
+``applied_gradient`` for ``coil_driver_timeout`` (30 ms), at two checks 10 ms apart (a driver
+dead or hung: kill -9, SIGSTOP; detected within 50 ms), is a fault, reported (the coils are then
+beyond software's reach: the amplifiers need a watchdog of their own).
 """
 
 from __future__ import annotations
@@ -173,7 +173,7 @@ class ControllerNode(Node):
                 ("max_flow_speed", 0.0, "supervisor: fastest flow expected [m/s]", 10.0),
                 ("late_time", 0.1, "supervisor: late in every frame this long: fault [s]", 60),
                 ("future_tolerance", 0.05, "wall time: drop frames this far ahead [s]", 10.0),
-                ("coil_driver_timeout", 0.04, "wall time: unanswered command: fault [s]", 10.0),
+                ("coil_driver_timeout", 0.03, "wall time: unanswered command: fault [s]", 10.0),
             )
         }
         frozen_frames = common.declare_int(
@@ -301,6 +301,7 @@ class ControllerNode(Node):
         self.count.update(supervisor_dropped=0, faults=0, resets=0)
         # monotonic [ns]: the oldest command sent since the coil driver last answered
         self.unanswered_since: int | None = None
+        self.overdue = False
         self.create_service(Trigger, "~/reset", self.on_reset)
         if not self.lockstep:
             common.make_subscription(
@@ -372,12 +373,19 @@ class ControllerNode(Node):
         """Wall time: a command unanswered for ``coil_driver_timeout`` is a fault."""
         since = self.unanswered_since
         if since is None or not self.supervisor.ok:
+            self.overdue = False
             return
-        if time.monotonic_ns() - since > self.coil_driver_timeout_ns:
-            waited = (time.monotonic_ns() - since) * 1e-6
-            self.latched(
-                "coil driver silent", f"no applied_gradient {waited:.0f} ms after a command"
-            )
+        if time.monotonic_ns() - since <= self.coil_driver_timeout_ns:
+            self.overdue = False
+            return
+        # Overdue at two checks in a row: this timer can run before an answer already waiting
+        # in the subscription's queue (timers are served first), which once raised a false
+        # "silent" 42 ms after a command on a quiet machine.
+        if not self.overdue:
+            self.overdue = True
+            return
+        waited = (time.monotonic_ns() - since) * 1e-6
+        self.latched("coil driver silent", f"no applied_gradient {waited:.0f} ms after a command")
 
     def latched(self, cause: str, detail: str) -> None:
         self.supervisor.latch(cause, detail, self.get_clock().now().nanoseconds)
