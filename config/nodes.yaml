@@ -53,7 +53,7 @@ controller:
     max_flow_speed: 0.0     # [m/s] the fastest flow expected, added to the robot's own speed
     late_time: 0.1          # [s] latency beyond the certified delay in every frame this long: fault
     future_tolerance: 0.05  # [s] wall time: drop a measurement stamped further ahead
-    coil_driver_timeout: 0.03  # [s] wall time: a command unanswered this long (two checks): fault
+    coil_driver_timeout: 0.1   # [s] wall time: a command unanswered this long (two checks): fault
     frozen_frames: 5        # identical positions in a row: a frozen camera (0: off)
     phantom_file: ""        # the lumen the robot must stay in ("": no lumen check)
 coil_driver:

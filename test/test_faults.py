@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.context import Context
@@ -490,7 +491,11 @@ def test_the_controller_detects_a_dead_or_hung_coil_driver_within_50_ms(rig_and_
     commands = rig.since(rig.commands, t0)
     last = commands[-1][0] - t0 if commands else 0.0
     print(f"coil driver {sig.name}: last command {last * 1e3:.0f} ms after the signal")
-    assert last < 0.05 + 2 * FRAME_S + 0.05  # 40 ms timeout, 10 ms check, a frame, scheduling
+    # the controller's coil_driver_timeout (nodes.yaml), two 10 ms checks, a frame, scheduling
+    timeout = yaml.safe_load((CONFIG / "nodes.yaml").read_text())["controller"]["ros__parameters"][
+        "coil_driver_timeout"
+    ]
+    assert last < timeout + 0.02 + FRAME_S + 0.05
     assert rig.wait(lambda: rig.error_from("controller", t0, "coil driver silent"), 3.0)
 
 

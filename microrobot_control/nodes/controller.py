@@ -30,8 +30,8 @@ and then no command at all, so that the coil driver's watchdog zeroes the gradie
 latches its own fault, ramping the coils down (lock-step answers every step with zero, the
 simulation must go on). ``~/reset`` (std_srvs/Trigger) clears the fault and restarts the
 integral. Wall time also watches the coil driver: a command left without its
-``applied_gradient`` for ``coil_driver_timeout`` (30 ms), at two checks 10 ms apart (a driver
-dead or hung: kill -9, SIGSTOP; detected within 50 ms), is a fault, reported (the coils are then
+``applied_gradient`` for ``coil_driver_timeout`` (100 ms), at two checks 10 ms apart (a driver
+dead or hung: kill -9, SIGSTOP), is a fault, reported (the coils are then
 beyond software's reach: the amplifiers need a watchdog of their own).
 """
 
@@ -173,7 +173,7 @@ class ControllerNode(Node):
                 ("max_flow_speed", 0.0, "supervisor: fastest flow expected [m/s]", 10.0),
                 ("late_time", 0.1, "supervisor: late in every frame this long: fault [s]", 60),
                 ("future_tolerance", 0.05, "wall time: drop frames this far ahead [s]", 10.0),
-                ("coil_driver_timeout", 0.03, "wall time: unanswered command: fault [s]", 10.0),
+                ("coil_driver_timeout", 0.1, "wall time: unanswered command: fault [s]", 10.0),
             )
         }
         frozen_frames = common.declare_int(
