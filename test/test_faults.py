@@ -517,6 +517,8 @@ def test_a_restarted_controller_is_not_obeyed_until_a_reset(rig_and_chain):
     # then the reset is refused, saying so; an operator tries again.
     deadline = time.monotonic() + 40.0
     while True:
+        # the operator's reset (arming reset): the controller first, then the coil driver
+        assert rig.reset("controller") is not None
         response = rig.reset("coil_driver")
         assert response is not None
         if response.success or time.monotonic() > deadline:
