@@ -418,6 +418,7 @@ class FalconJoystick(Node):
         self.engaged = False
         self.paused = False  # back from a loss, until the operator re-engages
         self.reconnected_at: float | None = None
+        self.re_engaged_at: float | None = None
         self.last_buttons = 0
         self._ref_cdr: CdrTemplate | None = None
         self.state_pub = common.make_publisher(
@@ -467,13 +468,16 @@ class FalconJoystick(Node):
         return FalconDevice.usb(index=self.usb_index)
 
     def _emulated_buttons(self, t: float) -> int:
-        """The scripted operator's buttons, and the engage button pressed for 0.1 s
-        ``emulated_engage_after`` after a reconnect (what an operator does)."""
+        """The scripted operator's buttons, and the engage button pressed
+        ``emulated_engage_after`` after a reconnect and held until 0.1 s after the node
+        re-engaged (what an operator does: press until the system answers; a fixed 0.1 s press
+        was missed when a loaded machine stalled the cycle through it)."""
         buttons = int(self.operator.buttons(t))
         at = self.reconnected_at
         if at is not None and self.emulated_engage_after > 0.0:
-            since = time.monotonic() - at - self.emulated_engage_after
-            if 0.0 <= since < 0.1:
+            now = time.monotonic()
+            answered = self.re_engaged_at is not None and now - self.re_engaged_at >= 0.1
+            if now - at >= self.emulated_engage_after and not answered:
                 buttons |= self.engage_button
         return buttons
 
@@ -507,6 +511,7 @@ class FalconJoystick(Node):
             self.count["reconnects"] += 1
             self.paused = True
             self.reconnected_at = time.monotonic()
+            self.re_engaged_at = None
             self.get_logger().info(
                 "Falcon reconnected: paused, the reference held until the operator presses "
                 f"the engage button (0x{self.engage_button:x})"
@@ -626,6 +631,7 @@ class FalconJoystick(Node):
                 # reference came to rest; the filter goes on from its own state.
                 self.paused = False
                 self.count["re_engaged"] += 1
+                self.re_engaged_at = time.monotonic()
                 self.mapping.index(grip, self.filter.state[0])
                 self.get_logger().info("operator re-engaged")
             elif self.index_on_start:
