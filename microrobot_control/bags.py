@@ -933,10 +933,11 @@ class CoilCurrents:
     current: np.ndarray
 
 
-def read_coil_currents(path: str | Path) -> CoilCurrents | None:
-    """The ``coil_currents`` topic of a session (sensor_msgs/JointState, effort = current [A]),
-    or None when the bag has none. Messages whose names differ from the first one's are a
-    :class:`BagError` (one coil set per session)."""
+def read_coil_currents(path: str | Path, *, once_per_stamp: bool = True) -> CoilCurrents | None:
+    """The ``coil_currents`` topic of a session (sensor_msgs/JointState, effort = current [A])
+    in stamp order, or None when the bag has none. With ``once_per_stamp``, one sample per
+    stamp, the first recorded; otherwise every copy. Messages whose names differ from the
+    first one's are a :class:`BagError` (one coil set per session)."""
     path = Path(path)
     with open_bag(path) as reader:
         topic = _topic_of_type(reader, path, "coil_currents", JOINT_STATE_TYPE)
@@ -961,12 +962,14 @@ def read_coil_currents(path: str | Path) -> CoilCurrents | None:
             rows.append(effort)
     if names is None:
         return None
-    order = np.argsort(np.asarray(stamps), kind="stable")
-    return CoilCurrents(
-        np.asarray(stamps, dtype=np.int64)[order],
-        names,
-        np.array(rows).reshape(len(rows), -1)[order],
-    )
+    stamps, rows = np.asarray(stamps, dtype=np.int64), np.array(rows).reshape(len(rows), -1)
+    if once_per_stamp:
+        # A lock-step step published again is answered again, with the same stamp (with most
+        # steps repeated, the thermal model's median interval was 0 and the report failed).
+        unique, first = np.unique(stamps, return_index=True)
+        return CoilCurrents(unique, names, rows[first])
+    order = np.argsort(stamps, kind="stable")
+    return CoilCurrents(stamps[order], names, rows[order])
 
 
 # ---------------------------------------------------------------------------------------------

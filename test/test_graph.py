@@ -156,7 +156,7 @@ def steps_by_stamp(bag: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     for name, fields in STEP_TOPICS.items():
         series = getattr(session, name)
         out[name] = _once_per_stamp(name, series.stamp_ns, np.hstack([series[f] for f in fields]))
-    currents = read_coil_currents(bag)
+    currents = read_coil_currents(bag, once_per_stamp=False)
     assert currents is not None
     out["coil_currents"] = _once_per_stamp("coil_currents", currents.stamp_ns, currents.current)
     off_grid = out["applied_gradient"][0] % STEP_NS != 0
@@ -209,12 +209,14 @@ def loaded_run(foreign_bag, tmp_path_factory):
 def hostile_timing_run(foreign_bag, tmp_path_factory):
     """Run a's seed with the timing lock-step must not depend on pushed to extremes: /clock
     only every 0.5 s of sim time (a node deciding by its clock sees it lag by up to 500
-    steps) and every step not answered within 10 ms of wall time published again (hundreds
-    of repeated steps, answered twice or more through the whole chain)."""
+    steps) and every step not answered within 2 ms of wall time published again. 2 ms is the
+    chain's own round trip (four hops at a p50 of 0.47-0.9 ms each here), so steps are
+    repeated on a quiet machine too (7149 repeated commands for 3006 steps, one run); with
+    10 ms, 14 here and none in a quiet CI run, where the test showed nothing."""
     out = tmp_path_factory.mktemp("graph") / "hostile"
     params = out.parent / "hostile.yaml"
     params.write_text(
-        "plant_simulator:\n  ros__parameters:\n    clock_period: 0.5\n    retry_period: 0.01\n"
+        "plant_simulator:\n  ros__parameters:\n    clock_period: 0.5\n    retry_period: 0.002\n"
         "bag_player:\n  ros__parameters:\n    lookahead: 1.0\n",
         encoding="utf-8",
     )

@@ -317,7 +317,8 @@ def test_coil_currents_energy_and_temperature(tmp_path: Path, capsys) -> None:
 
     coils = load_coils(CONFIG_DIR / "ema_coils.yaml")
     path = make_session(tmp_path / "with_coils")
-    # A second bag: the session plus constant currents on every coil, 1 kHz for 2 s.
+    # A second bag: the session plus constant currents on every coil, 1 kHz for 2 s; every
+    # third step answered twice (a lock-step step published again), recorded twice.
     current = 0.5 * coils.current_limits
     with RawBagWriter(tmp_path / "coils_only") as bag:
         bag.add_topic("/coil_currents", bags.JOINT_STATE_TYPE)
@@ -326,9 +327,13 @@ def test_coil_currents_energy_and_temperature(tmp_path: Path, capsys) -> None:
             _stamp(msg, T0 + k * DT)
             msg.name = list(coils.names)
             msg.effort = [float(i) for i in current]
-            bag.write("/coil_currents", WALL0 + k, serialize_message(msg))
+            for _ in range(2 if k % 3 == 0 else 1):
+                bag.write("/coil_currents", WALL0 + k, serialize_message(msg))
+    every_copy = bags.read_coil_currents(tmp_path / "coils_only", once_per_stamp=False)
+    assert len(every_copy.stamp_ns) == N + (N + 2) // 3
     recorded = bags.read_coil_currents(tmp_path / "coils_only")
     assert recorded.names == coils.names and recorded.current.shape == (N, len(coils))
+    np.testing.assert_array_equal(recorded.stamp_ns, T0 + np.arange(N) * DT)
     assert bags.read_coil_currents(path) is None  # a session without coil_currents
     summary, temperatures = coil_summary(recorded, coils)
     # Joule heat, exactly: sum of I^2 R over N periods of 1 ms.

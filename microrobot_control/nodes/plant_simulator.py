@@ -116,7 +116,7 @@ class PlantSimulator(Node):
             "retry_period",
             0.25,
             "lock-step: republish an unanswered step after [s]",
-            low=0.01,
+            low=0.001,
             high=60.0,
         )
         clock_period = common.declare_float(
@@ -327,7 +327,8 @@ class PlantSimulator(Node):
         self.rate_window = (time.monotonic(), 0)
         self.create_timer(1.0, self.publish_diagnostics)
         if self.mode == "lockstep":
-            self.create_timer(0.01, self.lockstep_tick)
+            # checked at least as often as a retry can fall due
+            self.create_timer(min(0.01, self.retry_period), self.lockstep_tick)
         else:
             self.start_timer = self.create_timer(0.01, self.realtime_start)
         self.realtime_loop: threading.Thread | None = None
