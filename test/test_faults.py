@@ -300,16 +300,17 @@ def running_clean(rig: Rig, chain: Chain, seconds: float = 1.5, attempts: int = 
     for attempt in range(attempts):
         chain.mark()
         t0 = time.monotonic()
-        assert rig.wait(lambda t0=t0: len(rig.since(rig.applied, t0)) > 20, 20.0), chain.log(
-            "controller"
-        )
-        time.sleep(seconds)
+        # A chain latched before this point (a stall while the test started) answers nothing:
+        # that is a reset too, not a failure of the case under test.
+        answering = rig.wait(lambda t0=t0: len(rig.since(rig.applied, t0)) > 20, 20.0)
+        if answering:
+            time.sleep(seconds)
         latched = [n for n in Chain.NODES if "fault latched" in chain.log(n)]
         currents = rig.since(rig.currents, t0)
-        if not latched and currents and np.abs(currents[-1][1]).max() > 1.0:  # the bias on
-            chain.mark()
+        if answering and not latched and currents and np.abs(currents[-1][1]).max() > 1.0:
+            chain.mark()  # the bias is on: the coils are armed and driven
             return time.monotonic()
-        print(f"not clean (attempt {attempt + 1}): {latched}; resetting")
+        print(f"not clean (attempt {attempt + 1}, answering {answering}): {latched}; resetting")
         for target in ("controller", "coil_driver"):
             rig.reset(target)
     raise AssertionError([chain.log(n) for n in Chain.NODES])
