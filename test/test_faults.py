@@ -528,9 +528,10 @@ def test_a_restarted_controller_is_not_obeyed_until_a_reset(rig_and_chain):
         time.sleep(1.0)
     assert response.success, response
     t_reset = time.monotonic()
+    chain.mark()
     assert rig.wait(
         lambda: any(np.abs(u).max() > 0.0 for _, _, u in rig.since(rig.applied, t_reset)), 5.0
-    )
+    ), [chain.log(n)[-3000:] for n in Chain.NODES]
 
 
 def wait_ready(chain: Chain, timeout: float = 60.0) -> None:

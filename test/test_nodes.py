@@ -32,6 +32,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Joy
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -264,7 +265,7 @@ def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
     np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
     np.testing.assert_allclose(vec3(applied[2].vector), np.zeros(3), atol=0.0)
     assert driver.latched.cause == "non-finite gradient command"
-    response = driver.on_reset(None, __import__("std_srvs.srv").srv.Trigger.Response())
+    response = driver.on_reset(None, Trigger.Response())
     assert response.success and "non-finite" in response.message
     command.publish(vector_msg(t + 3 * MS, [0.01, 0.02, -0.03]))
     measured.publish(point_msg(t + 3 * MS, where))
@@ -708,6 +709,46 @@ def test_controller_wall_time_stale_reference_gives_zero(graph: Graph) -> None:
             break
     assert node.fault == ""
     assert np.any(np.abs(vec3(commands[-1].vector)) > 1e-3)
+
+
+def test_controller_watches_the_coil_driver_from_its_first_answer(graph: Graph) -> None:
+    # Before the coil driver's first answer nothing is driven for this controller (the driver
+    # not yet discovered, or still arming): no fault. From it on, a command left unanswered
+    # for coil_driver_timeout is "coil driver silent", latched; a reset waits for an answer again.
+    node = graph.add(
+        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 5.0),))
+    )
+    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
+    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
+    graph.matched(estimate, measured, reference, applied)
+    ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
+    position = ref[0].copy()
+
+    def command() -> None:
+        now = graph.now_ns()
+        position[0] += 1e-9  # a camera's centroid never repeats
+        reference.publish(reference_msg(now, *ref))
+        measured.publish(point_msg(now, position))
+        assert graph.spin_until(lambda: now in node.measurements)
+        count = len(commands)
+        estimate.publish(odometry_msg(now, position, np.zeros(3)))
+        assert graph.spin_until(lambda: len(commands) == count + 1)
+
+    timeout = node.coil_driver_timeout_ns * 1e-9
+    for _ in range(2):
+        command()
+        graph.spin_for(2 * timeout + 0.05)  # unanswered: nobody answers yet
+        assert node.supervisor.ok and node.supervisor.latched is None
+        applied.publish(common.vector3_stamped(graph.now_ns(), np.zeros(3)))  # the first answer
+        assert graph.spin_until(lambda: node.driver_answered)
+        command()
+        assert graph.spin_until(lambda: node.supervisor.latched is not None, timeout=5.0)
+        assert node.supervisor.latched.cause == "coil driver silent"
+        response = node.on_reset(Trigger.Request(), Trigger.Response())
+        assert response.success and node.supervisor.latched is None
 
 
 def test_controller_wall_time_keeps_a_measurement_that_came_after_its_estimate(

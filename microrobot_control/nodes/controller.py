@@ -32,7 +32,9 @@ simulation must go on). ``~/reset`` (std_srvs/Trigger) clears the fault and rest
 integral. Wall time also watches the coil driver: a command left without its
 ``applied_gradient`` for ``coil_driver_timeout`` (100 ms), at two checks 10 ms apart (a driver
 dead or hung: kill -9, SIGSTOP), is a fault, reported (the coils are then
-beyond software's reach: the amplifiers need a watchdog of their own).
+beyond software's reach: the amplifiers need a watchdog of their own). The watch starts at the
+driver's first answer since start or reset: before it, the driver is not driving the coils for
+this controller (not yet discovered, or still arming), and diagnostics WARN that it waits.
 """
 
 from __future__ import annotations
@@ -302,6 +304,10 @@ class ControllerNode(Node):
         # monotonic [ns]: the oldest command sent since the coil driver last answered
         self.unanswered_since: int | None = None
         self.overdue = False
+        # Whether the coil driver has answered since start or reset: the watch starts there (at
+        # start, a command sent before the driver's endpoints matched once latched "silent"
+        # while the driver was still arming, and the chain sat latched until a reset).
+        self.driver_answered = False
         self.create_service(Trigger, "~/reset", self.on_reset)
         if not self.lockstep:
             common.make_subscription(
@@ -359,6 +365,7 @@ class ControllerNode(Node):
         self.estimates.clear()
         self.measurements.clear()
         self.unanswered_since = None
+        self.driver_answered = False
         self.fault = ""
         self.count["resets"] += 1
         what = cleared.message() if cleared else "no fault was latched"
@@ -368,6 +375,7 @@ class ControllerNode(Node):
 
     def on_applied(self, msg: Vector3Stamped) -> None:
         self.unanswered_since = None  # the driver is alive and answering
+        self.driver_answered = True
 
     def watch_coil_driver(self) -> None:
         """Wall time: a command unanswered for ``coil_driver_timeout`` is a fault."""
@@ -622,7 +630,7 @@ class ControllerNode(Node):
         self.last_stamp = stamp
         self.last_msg = msg
         self.count["commands"] += 1
-        if not self.lockstep and self.unanswered_since is None:
+        if not self.lockstep and self.driver_answered and self.unanswered_since is None:
             self.unanswered_since = time.monotonic_ns()
 
     def publish_diagnostics(self) -> None:
@@ -631,6 +639,8 @@ class ControllerNode(Node):
         self._saturated_reported = self.count["saturated"]
         level = common.ERROR if self.fault else (common.WARN if saturating else common.OK)
         message = self.fault or ("saturating" if saturating else "tracking")
+        if not self.fault and not self.lockstep and not self.driver_answered:
+            level, message = common.WARN, "waiting for the coil driver's first answer"
         latched = self.supervisor.latched
         if latched is not None:
             level, message = common.ERROR, f"fault latched: {latched.message()}"
