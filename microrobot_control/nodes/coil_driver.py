@@ -132,15 +132,8 @@ class CoilDriver(LifecycleNode):
             low=0.0,
             high=10.0,
         )
-        self.future_tolerance = common.declare_float(
-            self,
-            "future_tolerance",
-            0.05,
-            "wall time: a command stamped further ahead than this [s] of the node's clock is "
-            "refused (lock-step: a command waits for the measurement of its step)",
-            low=0.0,
-            high=10.0,
-        )
+        # (lock-step: a command waits for the measurement of its step instead)
+        self.future_tolerance_ns = common.declare_future_tolerance(self)
         self.actuation = common.declare_str(
             self,
             "actuation",
@@ -184,27 +177,19 @@ class CoilDriver(LifecycleNode):
             low=0.0,
             high=60.0,
         )
-        self.silence_fault_ns = round(
-            common.declare_float(
-                self,
-                "silence_fault_time",
-                0.25,
-                "wall time: no gradient command for this long while armed latches a fault [s]",
-                low=1e-3,
-                high=60.0,
-            )
-            * 1e9
+        self.silence_fault_ns = common.declare_duration_ns(
+            self,
+            "silence_fault_time",
+            0.25,
+            "wall time: no gradient command for this long while armed latches a fault [s]",
+            low=1e-3,
         )
-        self.refusal_fault_ns = round(
-            common.declare_float(
-                self,
-                "refusal_fault_time",
-                0.25,
-                "commands refused in a row for this long latch a fault [s]",
-                low=1e-3,
-                high=60.0,
-            )
-            * 1e9
+        self.refusal_fault_ns = common.declare_duration_ns(
+            self,
+            "refusal_fault_time",
+            0.25,
+            "commands refused in a row for this long latch a fault [s]",
+            low=1e-3,
         )
         self.gradient_slew_rate = common.declare_float(
             self,
@@ -513,7 +498,7 @@ class CoilDriver(LifecycleNode):
         fault = detail = ""
         if not np.isfinite(u).all():
             self.latch("non-finite gradient command", str(u.tolist()), now)
-        elif stamp - now > self.future_tolerance * 1e9:
+        elif stamp - now > self.future_tolerance_ns:
             fault, detail = "command from the future", f"{(stamp - now) * 1e-9:.3f} s ahead"
         elif now - stamp > self.timeout * 1e9:
             fault, detail = "stale command", f"{(now - stamp) * 1e-9:.4f} s old"
@@ -537,7 +522,7 @@ class CoilDriver(LifecycleNode):
         p = np.array([msg.point.x, msg.point.y, msg.point.z])
         if not self.lockstep:
             stamp = common.stamp_to_ns(msg.header.stamp)
-            ahead = stamp - self.now_ns() > self.future_tolerance * 1e9
+            ahead = stamp - self.now_ns() > self.future_tolerance_ns
             if np.isfinite(p).all() and not ahead and stamp >= self.position_stamp:
                 self.position, self.position_stamp = p, stamp
             return

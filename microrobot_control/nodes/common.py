@@ -362,6 +362,33 @@ def declare_float(
     return value
 
 
+def declare_duration_ns(
+    node: Node,
+    name: str,
+    default: float,
+    description: str,
+    *,
+    low: float = 0.0,
+    high: float = 60.0,
+) -> int:
+    """Declare a duration parameter in seconds, as :func:`declare_float`; return it in integer
+    nanoseconds, the unit of the stamps it is compared with."""
+    return round(declare_float(node, name, default, description, low=low, high=high) * 1e9)
+
+
+def declare_future_tolerance(node: Node) -> int:
+    """``future_tolerance`` [s], the same in every node that reads stamps on wall time; return
+    it in ns. An input stamped further ahead of the node's clock is dropped, not obeyed."""
+    return declare_duration_ns(
+        node,
+        "future_tolerance",
+        0.05,
+        "wall time: an input stamped further ahead of this node's clock than this [s] is "
+        "dropped (one bad stamp must not make every real frame look old)",
+        high=10.0,
+    )
+
+
 def declare_int(
     node: Node, name: str, default: int, description: str, *, low: int = 0, high: int = 2**31 - 1
 ) -> int:

@@ -174,10 +174,10 @@ class ControllerNode(Node):
                 ("estimate_bound", 1e-3, "supervisor: estimate to measurement bound [m]", 1.0),
                 ("max_flow_speed", 0.0, "supervisor: fastest flow expected [m/s]", 10.0),
                 ("late_time", 0.1, "supervisor: late in every frame this long: fault [s]", 60),
-                ("future_tolerance", 0.05, "wall time: drop frames this far ahead [s]", 10.0),
                 ("coil_driver_timeout", 0.1, "wall time: unanswered command: fault [s]", 10.0),
             )
         }
+        supervision["future_tolerance_ns"] = common.declare_future_tolerance(self)
         frozen_frames = common.declare_int(
             self,
             "frozen_frames",
@@ -353,7 +353,7 @@ class ControllerNode(Node):
                     runaway_time=opts["runaway_time"],
                     latency_limit=self.max_latency_ns * 1e-9,
                     late_time=opts["late_time"],
-                    future_tolerance=opts["future_tolerance"],
+                    future_tolerance=opts["future_tolerance_ns"] * 1e-9,
                 )
             )
         except SupervisorError as exc:

@@ -65,18 +65,7 @@ class ObserverNode(Node):
             low=1e-4,
             high=10.0,
         )
-        self.future_tolerance_ns = round(
-            common.declare_float(
-                self,
-                "future_tolerance",
-                0.05,
-                "wall time: a measurement stamped further ahead of the node's clock than this "
-                "[s] is dropped (one bad stamp must not make every real frame look old)",
-                low=0.0,
-                high=10.0,
-            )
-            * 1e9
-        )
+        self.future_tolerance_ns = common.declare_future_tolerance(self)
         max_gap = common.declare_float(
             self,
             "max_gap",
