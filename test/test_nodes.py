@@ -672,15 +672,21 @@ def test_controller_refuses_paper_gains(graph: Graph) -> None:
         controller_node(graph, PAPER_GAINS)
 
 
-def test_controller_wall_time_stale_reference_gives_zero(graph: Graph) -> None:
-    node = graph.add(
-        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 5.0),))
-    )
+def wall_time_controller(graph: Graph, input_timeout: float) -> tuple:
+    """A wall-time controller with this test's inbox on its commands and publishers on its
+    inputs, matched: (node, commands, estimate, measured, reference)."""
+    extra = (Parameter("input_timeout", Parameter.Type.DOUBLE, input_timeout),)
+    node = graph.add(controller_node(graph, extra=extra))
     commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
     estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
     measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
     reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
     graph.matched(estimate, measured, reference)
+    return node, commands, estimate, measured, reference
+
+
+def test_controller_wall_time_stale_reference_gives_zero(graph: Graph) -> None:
+    node, commands, estimate, measured, reference = wall_time_controller(graph, 5.0)
     ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
     p, v = ref[0] + 2e-6, np.array([1e-4, 1e-4, 1e-4])
 
@@ -715,15 +721,9 @@ def test_controller_watches_the_coil_driver_from_its_first_answer(graph: Graph) 
     # Before the coil driver's first answer nothing is driven for this controller (the driver
     # not yet discovered, or still arming): no fault. From it on, a command left unanswered
     # for coil_driver_timeout is "coil driver silent", latched; a reset waits for an answer again.
-    node = graph.add(
-        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 5.0),))
-    )
-    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
-    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
-    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    node, commands, estimate, measured, reference = wall_time_controller(graph, 5.0)
     applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
-    graph.matched(estimate, measured, reference, applied)
+    graph.matched(applied)
     ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
     position = ref[0].copy()
 
@@ -758,14 +758,7 @@ def test_controller_wall_time_keeps_a_measurement_that_came_after_its_estimate(
     # frame's estimate first here, its measurement second: the estimate waits for its frame's
     # measurement (which the supervisor must see first), and every command is a real one (the
     # controller once dropped the late measurements and zeroed for "no fresh measurement").
-    node = graph.add(
-        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 0.025),))
-    )
-    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
-    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
-    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
-    graph.matched(estimate, measured, reference)
+    node, commands, estimate, measured, reference = wall_time_controller(graph, 0.025)
     ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
     p = ref[0] + 2e-6
     first = graph.now_ns()
@@ -789,15 +782,8 @@ def test_controller_wall_time_keeps_a_measurement_that_came_after_its_estimate(
 
 
 def test_controller_wall_time_refuses_latency_beyond_the_certified_delay(graph: Graph) -> None:
-    node = graph.add(
-        controller_node(graph, extra=(Parameter("input_timeout", Parameter.Type.DOUBLE, 5.0),))
-    )
+    node, commands, estimate, measured, reference = wall_time_controller(graph, 5.0)
     assert node.certified_delay == pytest.approx(16e-3)  # config/gains.yaml
-    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
-    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
-    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
-    graph.matched(estimate, measured, reference)
     ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
     stamp = graph.now_ns() - 50 * MS  # 50 ms old, far beyond 16 ms
     reference.publish(reference_msg(graph.now_ns(), *ref))
