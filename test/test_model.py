@@ -15,7 +15,7 @@ from microrobot_control.errors import ConfigError
 from microrobot_control.model import error_model, plant_model, zoh
 
 # ---------------------------------------------------------------------------------------------
-# Table 1 and the derived quantities of REFERENCE.md
+# Table 1 and the derived quantities docs/design.md prints
 
 
 def test_table1_inputs(robot):
@@ -27,7 +27,7 @@ def test_table1_inputs(robot):
 
 
 def test_derived_quantities_match_reference(robot):
-    # Each to half a unit of the last digit REFERENCE.md prints.
+    # Each to half a unit of the last digit docs/design.md prints.
     np.testing.assert_allclose(robot.volume, 6.545e-11, atol=0.0005e-11)
     np.testing.assert_allclose(robot.density, 7500.0, rtol=1e-3)
     np.testing.assert_allclose(robot.a, 153.60, atol=0.005)

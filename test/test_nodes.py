@@ -1,6 +1,6 @@
 """Node-level contract tests: each node in a private rclpy context, driven by a helper node.
 
-Every test gets a fresh ROS_DOMAIN_ID and localhost-only discovery (DESIGN.md's network rule),
+Every test gets a fresh ROS_DOMAIN_ID and localhost-only discovery (docs/design.md's network rule),
 its own rclpy context and executor, and spins in bounded loops. The nodes' outputs are compared
 with the core classes (observer, controller, plant) run on the same inputs. The last tests start
 the nodes as processes and check that a bad configuration ends with one line and status 2.

@@ -79,7 +79,7 @@ FALCON_STATE = "falcon/state"
 #: is the record.
 VESSEL_MARKERS = "vessel/markers"
 
-#: Every topic of DESIGN.md's table with its message type, as rosbag2 spells it.
+#: Every topic of docs/design.md's table with its message type, as rosbag2 spells it.
 TOPIC_TYPES: dict[str, str] = {
     REFERENCE: "trajectory_msgs/msg/MultiDOFJointTrajectory",
     FALCON_POSE: "geometry_msgs/msg/PoseStamped",

@@ -68,7 +68,7 @@ from . import common
 from .raw_messages import CdrTemplate
 
 FALCON_BUTTONS = 4  # the grip's four buttons, bits 0-3 of the status packet
-#: p_d, p_d', p_d'' in the reference message (DESIGN.md's contract), as the template fills them
+#: p_d, p_d', p_d'' in the reference message (docs/design.md's contract), as the template fills them
 REFERENCE_FIELDS = [
     *(f"points[0].transforms[0].translation.{c}" for c in "xyz"),
     *(f"points[0].velocities[0].linear.{c}" for c in "xyz"),
