@@ -718,9 +718,9 @@ def test_controller_wall_time_stale_reference_gives_zero(graph: Graph) -> None:
 
 
 def test_controller_watches_the_coil_driver_from_its_first_answer(graph: Graph) -> None:
-    # Before the coil driver's first answer nothing is driven for this controller (the driver
-    # not yet discovered, or still arming): no fault. From it on, a command left unanswered
-    # for coil_driver_timeout is "coil driver silent", latched; a reset waits for an answer again.
+    # Before the coil driver's first answer none of this controller's commands has been applied
+    # (the driver not yet discovered): no fault. From it on, a command left unanswered
+    # for coil_driver_timeout is "coil driver silent", latched, and after a reset too.
     node, commands, estimate, measured, reference = wall_time_controller(graph, 5.0)
     applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
     graph.matched(applied)
@@ -738,12 +738,12 @@ def test_controller_watches_the_coil_driver_from_its_first_answer(graph: Graph) 
         assert graph.spin_until(lambda: len(commands) == count + 1)
 
     timeout = node.coil_driver_timeout_ns * 1e-9
-    for _ in range(2):
-        command()
-        graph.spin_for(2 * timeout + 0.05)  # unanswered: nobody answers yet
-        assert node.supervisor.ok and node.supervisor.latched is None
-        applied.publish(common.vector3_stamped(graph.now_ns(), np.zeros(3)))  # the first answer
-        assert graph.spin_until(lambda: node.driver_answered)
+    command()
+    graph.spin_for(2 * timeout + 0.05)  # unanswered: nobody answers yet
+    assert node.supervisor.ok and node.supervisor.latched is None
+    applied.publish(common.vector3_stamped(graph.now_ns(), np.zeros(3)))  # the first answer
+    assert graph.spin_until(lambda: node.driver_answered)
+    for _ in range(2):  # and after a reset, the watch is still on
         command()
         assert graph.spin_until(lambda: node.supervisor.latched is not None, timeout=5.0)
         assert node.supervisor.latched.cause == "coil driver silent"

@@ -33,8 +33,9 @@ integral. Wall time also watches the coil driver: a command left without its
 ``applied_gradient`` for ``coil_driver_timeout`` (100 ms), at two checks 10 ms apart (a driver
 dead or hung: kill -9, SIGSTOP), is a fault, reported (the coils are then
 beyond software's reach: the amplifiers need a watchdog of their own). The watch starts at the
-driver's first answer since start or reset: before it, the driver is not driving the coils for
-this controller (not yet discovered, or still arming), and diagnostics WARN that it waits.
+driver's first answer (a driver answers every command, zero while inactive or latched): before
+it, none of this controller's commands has been applied, and diagnostics WARN that it waits. A
+reset keeps the watch on.
 """
 
 from __future__ import annotations
@@ -304,9 +305,10 @@ class ControllerNode(Node):
         # monotonic [ns]: the oldest command sent since the coil driver last answered
         self.unanswered_since: int | None = None
         self.overdue = False
-        # Whether the coil driver has answered since start or reset: the watch starts there (at
-        # start, a command sent before the driver's endpoints matched once latched "silent"
-        # while the driver was still arming, and the chain sat latched until a reset).
+        # Whether the coil driver has ever answered: the watch starts there (at start, a command
+        # sent before the driver's endpoints matched once latched "silent" while the driver was
+        # still arming, and the chain sat latched until a reset). Kept across a reset: a driver
+        # that hangs while this controller is latched must still be found after the reset.
         self.driver_answered = False
         self.create_service(Trigger, "~/reset", self.on_reset)
         if not self.lockstep:
@@ -365,7 +367,6 @@ class ControllerNode(Node):
         self.estimates.clear()
         self.measurements.clear()
         self.unanswered_since = None
-        self.driver_answered = False
         self.fault = ""
         self.count["resets"] += 1
         what = cleared.message() if cleared else "no fault was latched"
