@@ -327,8 +327,10 @@ class PlantSimulator(Node):
         self.rate_window = (time.monotonic(), 0)
         self.create_timer(1.0, self.publish_diagnostics)
         if self.mode == "lockstep":
-            # checked at least as often as a retry can fall due
-            self.create_timer(min(0.01, self.retry_period), self.lockstep_tick)
+            self.create_timer(0.01, self.lockstep_tick)  # the SLICE_STEPS cadence
+            if self.retry_period < 0.01:
+                # retries checked as often as they can fall due, stall slices kept at 10 ms
+                self.create_timer(self.retry_period, self.retry_unanswered)
         else:
             self.start_timer = self.create_timer(0.01, self.realtime_start)
         self.realtime_loop: threading.Thread | None = None
@@ -399,6 +401,14 @@ class PlantSimulator(Node):
         if not self.pending:
             self.pump()  # a stretch without frames (a stall) goes on, a slice per tick
             return
+        self.retry_unanswered(now)
+
+    def retry_unanswered(self, now: float | None = None) -> None:
+        """Publish the unanswered frames again once ``retry_period`` has passed without an
+        answer (lock-step)."""
+        if not self.started or self.done or not self.pending:
+            return
+        now = time.perf_counter() if now is None else now
         if now - self.last_publish_wall > self.retry_period:
             # With the frames, the clock: a graph that waits (for a reference that has ended,
             # say) must see the time it waits at. Between clock_period ticks the clock would
