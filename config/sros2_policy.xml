@@ -11,7 +11,7 @@
   ROS_SECURITY_KEYSTORE=keystore and its enclave /microrobot_control/<node> (the ros-args
   option "enclave"). Topic names are relative to the node's namespace, as in the code; the
   node interfaces every rclpy node has (parameter services, rosout, parameter_events) are listed
-  per node. test/test_security.py checks this file against the topics of docs/design.md.
+  per node. test/test_security.py checks that it lets each node publish exactly what its code publishes.
 -->
 <policy version="0.2.0">
   <enclaves>

@@ -32,16 +32,29 @@ def test_the_design_documents_every_topic_with_the_type_the_code_uses():
     assert documented == {name.lstrip("/"): kind for name, kind in code.items()}
 
 
+def project_files() -> list[str]:
+    """The files git tracks; outside a git work tree (an unpacked sdist), every file but the
+    virtual environment, build output and caches."""
+    listed = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, text=True)
+    if listed.returncode == 0 and listed.stdout:
+        return [p for p in listed.stdout.split("\0") if p]
+    skip = {".git", ".venv", "out", "build", "__pycache__", ".pytest_cache", ".ruff_cache"}
+    return [
+        str(p.relative_to(ROOT))
+        for p in ROOT.rglob("*")
+        if p.is_file()
+        and not skip.intersection(p.relative_to(ROOT).parts)
+        and not any(part.endswith(".egg-info") for part in p.parts)
+    ]
+
+
 def test_the_repository_refers_to_no_document_outside_it():
-    tracked = subprocess.run(
-        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
-    ).stdout.split()
     outside = re.compile(r"\.\./shared|DESIGN\.md|REFERENCE\.md")
     offenders = [
         path
-        for path in tracked
-        if (ROOT / path).is_file()
+        for path in project_files()
+        if path != "test/test_docs.py"
+        and (ROOT / path).is_file()
         and outside.search((ROOT / path).read_text(encoding="utf-8", errors="replace"))
-        and path != "test/test_docs.py"
     ]
     assert offenders == []

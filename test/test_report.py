@@ -327,13 +327,16 @@ def test_coil_currents_energy_and_temperature(tmp_path: Path, capsys) -> None:
             _stamp(msg, T0 + k * DT)
             msg.name = list(coils.names)
             msg.effort = [float(i) for i in current]
-            for _ in range(2 if k % 3 == 0 else 1):
-                bag.write("/coil_currents", WALL0 + k, serialize_message(msg))
+            bag.write("/coil_currents", WALL0 + 2 * k, serialize_message(msg))
+            if k % 3 == 0:  # a later copy that differs: only the first recorded may be kept
+                msg.effort = [0.9 * float(i) for i in current]
+                bag.write("/coil_currents", WALL0 + 2 * k + 1, serialize_message(msg))
     every_copy = bags.read_coil_currents(tmp_path / "coils_only", once_per_stamp=False)
     assert len(every_copy.stamp_ns) == N + (N + 2) // 3
     recorded = bags.read_coil_currents(tmp_path / "coils_only")
     assert recorded.names == coils.names and recorded.current.shape == (N, len(coils))
     np.testing.assert_array_equal(recorded.stamp_ns, T0 + np.arange(N) * DT)
+    np.testing.assert_array_equal(recorded.current, np.tile(current, (N, 1)))
     assert bags.read_coil_currents(path) is None  # a session without coil_currents
     summary, temperatures = coil_summary(recorded, coils)
     # Joule heat, exactly: sum of I^2 R over N periods of 1 ms.

@@ -383,8 +383,9 @@ def declare_future_tolerance(node: Node) -> int:
         node,
         "future_tolerance",
         0.05,
-        "wall time: an input stamped further ahead of this node's clock than this [s] is "
-        "dropped (one bad stamp must not make every real frame look old)",
+        "wall time: an input stamped further ahead of this node's clock than this [s] is not "
+        "obeyed: a frame is dropped, a command refused with zero (one bad stamp must not make "
+        "every real frame look old)",
         high=10.0,
     )
 
