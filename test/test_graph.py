@@ -209,10 +209,11 @@ def loaded_run(foreign_bag, tmp_path_factory):
 def hostile_timing_run(foreign_bag, tmp_path_factory):
     """Run a's seed with the timing lock-step must not depend on pushed to extremes: /clock
     only every 0.5 s of sim time (a node deciding by its clock sees it lag by up to 500
-    steps) and every step not answered within 2 ms of wall time published again. 2 ms is the
-    chain's own round trip (four hops at a p50 of 0.47-0.9 ms each here), so steps are
-    repeated on a quiet machine too (7149 repeated commands for 3006 steps, one run); with
-    10 ms, 14 here and none in a quiet CI run, where the test showed nothing."""
+    steps) and every step not answered within 2 ms of wall time published again (backing
+    off while it stays unanswered). 2 ms is the chain's own round trip (four hops at a p50 of
+    0.47-0.9 ms each here), so steps are repeated on a quiet machine too (3127 repeated
+    commands for 3006 steps, one run); with 10 ms, 14 here and none in a quiet CI run, where
+    the test showed nothing."""
     out = tmp_path_factory.mktemp("graph") / "hostile"
     params = out.parent / "hostile.yaml"
     params.write_text(

@@ -67,6 +67,11 @@ from .vessel_markers import phantom_markers
 #: Lock-step steps advanced in one go while no frame waits for its answer (a stall): a slice
 #: per 10 ms tick keeps the recorder's 1000-sample queues from overflowing.
 SLICE_STEPS = 200
+#: Lock-step retries back off, doubling from ``retry_period`` up to this (or ``retry_period`` if
+#: longer) until a new frame goes out: a frame the chain is slow to answer under load is
+#: published again a handful of times, not at every ``retry_period`` (2 ms retries on a loaded
+#: machine flooded the recorder, whose queues then dropped 345 frames) [s].
+RETRY_BACKOFF_CAP_S = 0.1
 
 
 class PlantSimulator(Node):
@@ -324,6 +329,7 @@ class PlantSimulator(Node):
         self.started = False
         self.matched_at: float | None = None
         self.last_publish_wall = 0.0
+        self.retry_wait = self.retry_period  # the current retry interval (backing off) [s]
         self.rate_window = (time.monotonic(), 0)
         self.create_timer(1.0, self.publish_diagnostics)
         if self.mode == "lockstep":
@@ -405,20 +411,22 @@ class PlantSimulator(Node):
 
     def retry_unanswered(self, now: float | None = None) -> None:
         """Publish the unanswered frames again once ``retry_period`` has passed without an
-        answer (lock-step)."""
+        answer, backing off to ``RETRY_BACKOFF_CAP_S`` while nothing new goes out (lock-step)."""
         if not self.started or self.done or not self.pending:
             return
         now = time.perf_counter() if now is None else now
-        if now - self.last_publish_wall > self.retry_period:
+        if now - self.last_publish_wall > self.retry_wait:
             # With the frames, the clock: a graph that waits (for a reference that has ended,
             # say) must see the time it waits at. Between clock_period ticks the clock would
             # stay behind, and a bag player waiting for it to pass its last sample never ends.
             self.clock_pub.publish(Clock(clock=common.ns_to_stamp(self.k * self.dt_ns)))
             for stamp, _, y, answer in self.pending:
                 if answer is None:
-                    self.publish_frame(stamp, y)
+                    self.publish_frame(stamp, y, again=True)
             self.publish_truth(self.k * self.dt_ns)
             self.last_publish_wall = now
+            cap = max(self.retry_period, RETRY_BACKOFF_CAP_S)
+            self.retry_wait = min(2.0 * self.retry_wait, cap)
 
     def _frame(self) -> tuple[int, bool, int]:
         """The next frame of the timing model: (exposure step, delivered, actuation [ns])."""
@@ -477,8 +485,10 @@ class PlantSimulator(Node):
                 self.done_at_end()
                 return
 
-    def publish_frame(self, stamp_ns: int, y: list[float]) -> None:
+    def publish_frame(self, stamp_ns: int, y: list[float], *, again: bool = False) -> None:
         now = time.perf_counter()
+        if not again:
+            self.retry_wait = self.retry_period  # progress: retry promptly again
         with self.sent_lock:
             self.sent_wall.setdefault(stamp_ns, now)
         if self.first_publish_wall is None:
