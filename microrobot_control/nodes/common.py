@@ -127,8 +127,11 @@ CLOCK_QOS = _reliable(10, transient_local=False)
 MARKERS_QOS = _reliable(1, transient_local=True)
 #: Actuation outputs for a hardware bridge (``coil_currents``): reliable and volatile, no
 #: history replayed to a subscriber matched late. Each sample's DDS publication sequence number
-#: (the subscriber's message info) numbers it; the deadline contract is in the README.
-ACTUATION_QOS = _reliable(100, transient_local=False)
+#: (the subscriber's message info) numbers it; the deadline contract is in the README. As deep
+#: as the chain's topics: a reliable reader that falls behind (the recorder, in a loaded
+#: lock-step run with steps published again) must still get every setpoint; with 100, such a
+#: run lost 14. Volatile, the depth replays nothing to a late subscriber.
+ACTUATION_QOS = _reliable(1000, transient_local=False)
 #: A state that holds until it changes (the Falcon's operating state): the last one, latched.
 LATCHED_QOS = _reliable(1, transient_local=True)
 DIAGNOSTICS_QOS = _reliable(10, transient_local=False)
