@@ -1164,7 +1164,12 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     assert np.linalg.norm(v, axis=1).max() <= node.filter.v_max * (1 + 1e-9)
     assert np.linalg.norm(a, axis=1).max() <= node.filter.a_max * (1 + 1e-9)
     np.testing.assert_allclose(p[0], load_scenario(CONFIG / "scenario_paper.yaml").position0)
-    assert np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) < 1e-4
+    # No jump, whatever the interval: each step within the filter's speed limit over its own
+    # interval (a fixed 0.1 mm failed on a loaded machine, where a 13 ms stall at the speed
+    # limit is 0.22 mm; the jump this guards against was 1.8 mm). 1 % for the velocity's
+    # excursion inside a step: the filter enforces its limits at the step's ends.
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    assert np.all(step <= node.filter.v_max * np.diff(t_ns) * 1e-9 * 1.01 + 1e-12)
     # Unplugged from 1.5 to about 2.1 s: the reference kept coming, held, and slowed to rest.
     gap = (t > t[0] + 1.55) & (t < t[0] + 2.05)
     assert gap.sum() > 50
