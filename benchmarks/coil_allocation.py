@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 from _common import latency_stats, machine, write_json
 
-from microrobot_control.allocation import Allocator
-from microrobot_control.coils import DEFAULT_SPACING, FieldCache, load_coils
+from microrobot_control.actuation.allocation import Allocator
+from microrobot_control.actuation.coils import DEFAULT_SPACING, FieldCache, load_coils
+from microrobot_control.actuation.thermal import ThermalModel
 from microrobot_control.config import config_path, load_robot
-from microrobot_control.thermal import ThermalModel
-from microrobot_control.vessel import load_phantom
+from microrobot_control.world.vessel import load_phantom
 
 DT = 1e-3  # [s] the control period
 

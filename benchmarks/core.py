@@ -16,9 +16,9 @@ import time
 from _common import machine, write_json
 
 from microrobot_control.config import config_path, load_robot, load_scenario
-from microrobot_control.design import load_design, synthesize
+from microrobot_control.control.design import load_design, synthesize
+from microrobot_control.experiments.simulation import simulate
 from microrobot_control.kernels import HAVE_JIT
-from microrobot_control.simulation import simulate
 
 
 def main() -> int:

@@ -36,17 +36,17 @@ def _env() -> dict[str, str]:
 
 
 def _qos(name: str):
-    from microrobot_control.nodes import common
+    from microrobot_control import ros
 
-    return common.CHAIN_QOS if name == "chain" else common.LATEST_QOS
+    return ros.CHAIN_QOS if name == "chain" else ros.LATEST_QOS
 
 
 def _executor(name: str):
     """The executor the graph's nodes would spin for ``MICROROBOT_EXECUTOR=name``."""
-    from microrobot_control.nodes import common
+    from microrobot_control import ros
 
     os.environ["MICROROBOT_EXECUTOR"] = name
-    return common.make_executor()
+    return ros.make_executor()
 
 
 def echo(qos: str, executor: str) -> int:
@@ -69,7 +69,7 @@ def echo(qos: str, executor: str) -> int:
     ex = _executor(executor)
     ex.add_node(node)
     try:
-        while rclpy.ok():  # spin_once, as the graph's nodes do (common.run)
+        while rclpy.ok():  # spin_once, as the graph's nodes do (ros.run)
             ex.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -22,10 +22,15 @@ from typing import Any
 
 from _common import latency_stats, machine, write_json
 
-from microrobot_control.falcon import kinematics as kin
-from microrobot_control.falcon.device import FalconDevice
-from microrobot_control.falcon.emulator import EmulatedFalcon
-from microrobot_control.falcon.protocol import decode_status, encode_command, encode_status, resync
+from microrobot_control.teleop.falcon import kinematics as kin
+from microrobot_control.teleop.falcon.device import FalconDevice
+from microrobot_control.teleop.falcon.emulator import EmulatedFalcon
+from microrobot_control.teleop.falcon.protocol import (
+    decode_status,
+    encode_command,
+    encode_status,
+    resync,
+)
 
 TARGET_US = 200.0  # [us] budget of the driver per 1 ms cycle
 STIFFNESS = 200.0  # [N/m] spring to the origin, the force asked each cycle

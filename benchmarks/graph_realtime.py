@@ -31,7 +31,7 @@ import numpy as np
 from _common import machine
 from _graph import REPO, cpu_per_node, emit, plant_timing, run_session
 
-from microrobot_control.metrics import RUNAWAY_M
+from microrobot_control.experiments.metrics import RUNAWAY_M
 
 PHANTOM = REPO / "config" / "vessel_phantom.yaml"
 
@@ -77,10 +77,10 @@ def lockstep_rms(out, timing: dict, *, phantom: bool) -> dict:
     last command."""
     from microrobot_control.bags import read_session
     from microrobot_control.config import config_path, load_robot, load_scenario
-    from microrobot_control.gains import read_gains
-    from microrobot_control.simulation import simulate
-    from microrobot_control.timing import TimingModel
-    from microrobot_control.vessel import load_phantom
+    from microrobot_control.control.gains import read_gains
+    from microrobot_control.experiments.simulation import simulate
+    from microrobot_control.world.timing import TimingModel
+    from microrobot_control.world.vessel import load_phantom
 
     session = read_session(out / "bag", require=("reference", "ground_truth"))
     scenario = load_scenario(config_path("scenario_paper.yaml"))

@@ -26,9 +26,14 @@ import time
 from _common import machine, write_json
 
 from microrobot_control.config import config_path, load_robot, load_scenario
-from microrobot_control.gains import read_gains
-from microrobot_control.montecarlo import START_OFFSET_M, _init_worker, _run_one, run_montecarlo
-from microrobot_control.vessel import load_phantom
+from microrobot_control.control.gains import read_gains
+from microrobot_control.experiments.montecarlo import (
+    START_OFFSET_M,
+    _init_worker,
+    _run_one,
+    run_montecarlo,
+)
+from microrobot_control.world.vessel import load_phantom
 
 
 def _busy(n: int) -> float:

@@ -24,12 +24,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, write_json  # noqa: E402
 
-from microrobot_control.certificates import certified_delay  # noqa: E402
 from microrobot_control.config import config_path, load_robot, load_scenario  # noqa: E402
-from microrobot_control.design import load_design, synthesize  # noqa: E402
-from microrobot_control.gains import read_gains  # noqa: E402
-from microrobot_control.simulation import simulate  # noqa: E402
-from microrobot_control.timing import Stall, TimingModel  # noqa: E402
+from microrobot_control.control.certificates import certified_delay
+from microrobot_control.control.design import load_design, synthesize
+from microrobot_control.control.gains import read_gains
+from microrobot_control.experiments.simulation import simulate
+from microrobot_control.world.timing import Stall, TimingModel
 
 RATES = (100.0, 250.0, 500.0, 1000.0)
 LATENCIES = (0.0, 0.002, 0.005)
@@ -44,7 +44,7 @@ DESIGNS = ("design.yaml", "design_realtime.yaml")
 def gains_for(robot, scenario, rate: float, design: str):
     """Gains of ``design`` for a camera at ``rate``, with its certified delay, and whether its
     sampled loop holds at that rate."""
-    from microrobot_control.certificates import summarize, verify_gains
+    from microrobot_control.control.certificates import summarize, verify_gains
 
     sc = dataclasses.replace(scenario, sample_rate=rate)
     gains, _ = synthesize(robot, sc, load_design(config_path(design), sc))

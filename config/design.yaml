@@ -2,7 +2,7 @@
 # performance output that means something in SI, and targets picked by closed-loop simulation
 # of config/scenario_paper.yaml (vision noise 5 um, force limit 1e-5 N).
 # Why not the paper's settings: with z = X~ in SI, lambda near 1 allows metres of error per
-# m/s^2 of disturbance, and mu = 1.1 1/s is 140 times slower than the drag pole. See README.
+# m/s^2 of disturbance, and mu = 1.1 1/s is 140 times slower than the drag pole. See docs/control.md.
 formulation: weighted
 observer:
   # The observer sees neither the sinusoids nor D, so its estimate is biased by about w / L[1]:

@@ -2,7 +2,7 @@
 # a lower controller bandwidth (decay 15 instead of 80 1/s, pole limit 100 instead of 400 1/s),
 # so that the sampled loop stays stable with up to 8 ms between measurement and actuation
 # (the default design: 3 ms; `microrobot verify` prints the delay margin). The live graph on
-# this project's 2-core machine measured 1.7 ms p50 and 6 ms p99 composed (README, Performance).
+# this project's 2-core machine measured 1.7 ms p50 and 6 ms p99 composed (docs/performance.md).
 formulation: weighted
 observer:
   # The observer sees neither the sinusoids nor D, so its estimate is biased by about w / L[1]:

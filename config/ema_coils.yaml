@@ -1,6 +1,6 @@
 # Electromagnetic-actuation (EMA) coil set: our documented default for a benchtop system around
 # the vessel phantom (config/vessel_phantom.yaml). Loaded and checked by
-# microrobot_control.coils.load_coils; field, gradient, allocation and heating follow from it.
+# microrobot_control.actuation.coils.load_coils; field, gradient, allocation and heating follow from it.
 #
 # What it must do: hold a bias field B0 = 15 mT along +z of the vessel frame (it magnetises and
 # orients the robot, m = +z) and, at the same time, produce any (m . grad) B = dB/dz =
@@ -51,7 +51,7 @@
 #   limit each coil would settle above its maximum temperature, so the thermal derating, not the
 #   amplifier, bounds long high-current runs.
 # - Temperatures: 25 C room; full current below derate_start, linear derating to zero at
-#   max_temperature (microrobot_control.thermal). Loops: 80 / 100 C (well under the enamel's
+#   max_temperature (microrobot_control.actuation.thermal). Loops: 80 / 100 C (well under the enamel's
 #   class-H 180 C; keeps the bench touch-safe). Saddles: 60 / 80 C, they line the bore that
 #   holds the phantom.
 # - Inductance (the current's slew limit, dI/dt <= (V - R |I|) / L, which the coil driver

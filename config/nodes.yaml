@@ -44,7 +44,7 @@ controller:
     camera_rate: 0.0        # [Hz] the gains must be for this frame period (0: the scenario's rate)
     actuation_latency: 0.0  # [s] the estimate is predicted to the stamp (wall: publish) plus this
     coast_time: 0.1         # [s] lock-step: a command acts at most this long after its stamp
-    # supervisor (README, Safety): a fault latches until controller/reset
+    # supervisor (docs/design.md, Safety): a fault latches until controller/reset
     runaway_error: 0.005    # [m] tracking error bound ...
     runaway_time: 0.2       # [s] ... beyond it this long: fault
     gate_time: 0.03         # [s] implausible measurements (or outside the lumen) this long: fault

@@ -29,7 +29,7 @@ observer_initial_state:                # Table 2, observer
 wall:
   # Robot-wall interaction, used where a vessel phantom is simulated (plant_simulator
   # phantom_file, run_graph --phantom, montecarlo). Not in the paper: our documented models, see
-  # microrobot_control/wall.py. The defaults are order-of-magnitude literature values.
+  # microrobot_control/world/wall.py. The defaults are order-of-magnitude literature values.
   contact: true                 # rigid, inelastic wall: the robot (radius r) never overlaps it
   friction: 0.0                 # Coulomb coefficient at an impact (0: frictionless)
   near_wall_forces: false       # the paper lumps contact, van der Waals and electrostatics into w

@@ -2,7 +2,7 @@
 <!--
   SROS2 access policy of the microrobot_control graph: which node may publish and subscribe
   what, and which services it offers. Generate the keystore and permissions with it on a ROS 2
-  installation whose DDS has the security plugins (README, Security):
+  installation whose DDS has the security plugins (docs/network.md, Security):
 
     ros2 security create_keystore keystore
     ros2 security create_permission keystore /microrobot_control/<node> config/sros2_policy.xml

@@ -5,7 +5,7 @@
 # gives no coordinates, so this layout is the project's own choice, not a measurement.
 #
 # Units and frame: every point and radius in metres [m], in the frame `vessel` (the frame of the
-# scenario's positions). Loaded and checked by microrobot_control.vessel.load_phantom.
+# scenario's positions). Loaded and checked by microrobot_control.world.vessel.load_phantom.
 #
 # Geometry: each segment is a centerline polyline with a lumen radius per point; between two
 # points the lumen is the union of balls whose radius is interpolated linearly (a tapered

@@ -14,7 +14,7 @@ from pathlib import Path
 from . import __version__
 from .config import AXES, config_path, load_robot, load_scenario
 from .errors import MicrorobotError
-from .timing import DEFAULT_COAST_TIME, add_timing_arguments, describe, timing_from_arguments
+from .world.timing import DEFAULT_COAST_TIME, add_timing_arguments, describe, timing_from_arguments
 
 EXIT_FAIL = 1
 EXIT_USAGE = 2
@@ -45,9 +45,9 @@ def _load_model(args):
 def cmd_synthesize(args) -> int:
     import dataclasses
 
-    from .certificates import certified_delay, format_table, summarize, verify_gains
-    from .design import load_design, synthesize
-    from .gains import write_gains
+    from .control.certificates import certified_delay, format_table, summarize, verify_gains
+    from .control.design import load_design, synthesize
+    from .control.gains import write_gains
 
     robot, scenario = _load_model(args)
     if args.camera_rate is not None:
@@ -119,8 +119,8 @@ def cmd_synthesize(args) -> int:
 
 
 def cmd_verify(args) -> int:
-    from .certificates import format_table, summarize, verify_gains
-    from .gains import read_gains
+    from .control.certificates import format_table, summarize, verify_gains
+    from .control.gains import read_gains
 
     gains = read_gains(args.file)
     checks = verify_gains(gains)
@@ -133,7 +133,7 @@ def cmd_verify(args) -> int:
         "gaps": "observer on stamps, every gap (lost frames)",
     }
     if groups.get("loop"):
-        from .certificates import DELAY_MISMATCH, delay_margin
+        from .control.certificates import DELAY_MISMATCH, delay_margin
 
         ms = 1e3 * gains.sample_period
         plain = [delay_margin(ax, gains.a, gains.sample_period) for ax in gains.axes]
@@ -160,12 +160,12 @@ def cmd_verify(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .gains import read_gains
-    from .simulation import simulate
+    from .control.gains import read_gains
+    from .experiments.simulation import simulate
 
     robot, scenario = _load_model(args)
     if args.gains is None:
-        from .design import load_design, synthesize
+        from .control.design import load_design, synthesize
 
         settings = load_design(_default("design.yaml"), scenario)
         gains, _ = synthesize(robot, scenario, settings)
@@ -257,7 +257,7 @@ def cmd_simulate(args) -> int:
 
 def cmd_timeline(args) -> int:
     from .bags import read_session
-    from .timeline import format_timeline, session_timeline
+    from .experiments.timeline import format_timeline, session_timeline
 
     session = read_session(args.bag, require=("measured_position", "applied_gradient"))
     timeline = session_timeline(session)
@@ -272,7 +272,7 @@ def cmd_timeline(args) -> int:
 
 def cmd_report(args) -> int:
     from .bags import read_session
-    from .report import REQUIRED, analyze, format_report, write_figures
+    from .experiments.report import REQUIRED, analyze, format_report, write_figures
 
     if args.settle < 0:
         raise MicrorobotError(f"--settle {args.settle:g} must not be negative")
@@ -281,8 +281,8 @@ def cmd_report(args) -> int:
     phantom = None
     if args.phantom != "none":
         from .config import load_robot
-        from .report import with_wall_metrics
-        from .vessel import load_phantom
+        from .experiments.report import with_wall_metrics
+        from .world.vessel import load_phantom
 
         phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
         robot = load_robot(args.robot or _default("robot.yaml"))
@@ -294,8 +294,8 @@ def cmd_report(args) -> int:
     currents = read_coil_currents(args.bag)
     temperatures = None
     if currents is not None and args.coils != "none":
-        from .coils import load_coils
-        from .report import coil_summary
+        from .actuation.coils import load_coils
+        from .experiments.report import coil_summary
 
         coils = load_coils(args.coils or _default("ema_coils.yaml"))
         summary, temperatures = coil_summary(currents, coils)
@@ -304,7 +304,7 @@ def cmd_report(args) -> int:
     if args.out:
         paths = write_figures(report, args.out, phantom=phantom)
         if temperatures is not None:
-            from .report import write_coil_figure
+            from .experiments.report import write_coil_figure
 
             paths.append(write_coil_figure(currents, temperatures, args.out))
         print(f"  wrote {len(paths)} figures into {args.out}")
@@ -317,7 +317,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_bag_repair(args) -> int:
-    from .bag_repair import repair_bag
+    from .bags.repair import repair_bag
 
     report = repair_bag(args.bag, out=args.out)
     end = (
@@ -339,8 +339,8 @@ def cmd_make_reference_bag(args) -> int:
         raise MicrorobotError("--duration and --rate must be positive")
     if args.branch:
         from .config import load_robot
-        from .reference import centerline_reference, fitting_path
-        from .vessel import load_phantom
+        from .world.reference import centerline_reference, fitting_path
+        from .world.vessel import load_phantom
 
         phantom = load_phantom(args.phantom or _default("vessel_phantom.yaml"))
         robot = load_robot(args.robot or _default("robot.yaml"))
@@ -359,8 +359,8 @@ def cmd_make_reference_bag(args) -> int:
         except ValueError as exc:
             raise MicrorobotError(str(exc)) from None
         generator = (
-            f"microrobot_control.reference.centerline_reference along the phantom from its root "
-            f"toward the end of {args.branch} and back, as far as the robot (radius "
+            "microrobot_control.world.reference.centerline_reference along the phantom from its "
+            f"root toward the end of {args.branch} and back, as far as the robot (radius "
             f"{robot.radius:g} m) fits with {args.clearance:g} m clearance (synthetic, not an "
             "operator)"
         )
@@ -392,13 +392,13 @@ def cmd_make_reference_bag(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .compare import cmd_compare as run_compare
+    from .experiments.compare import cmd_compare as run_compare
 
     return run_compare(args)
 
 
 def cmd_montecarlo(args) -> int:
-    from .montecarlo import cmd_montecarlo as run_montecarlo
+    from .experiments.montecarlo import cmd_montecarlo as run_montecarlo
 
     return run_montecarlo(args)
 
@@ -554,7 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder for the two PNG figures")
     p.set_defaults(func=cmd_compare)
 
-    from .montecarlo import add_arguments as add_montecarlo_arguments
+    from .experiments.montecarlo import add_arguments as add_montecarlo_arguments
 
     p = sub.add_parser("montecarlo", help="closed-loop runs with mismatch, seeds, start offsets")
     add_montecarlo_arguments(p)

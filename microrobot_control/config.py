@@ -313,7 +313,7 @@ def load_robot(path: str | Path) -> Robot:
 class WallSettings:
     """How the robot meets the vessel wall, where a vessel phantom is simulated.
 
-    See :mod:`microrobot_control.wall` for the models. The defaults are order-of-magnitude
+    See :mod:`microrobot_control.world.wall` for the models. The defaults are order-of-magnitude
     literature values for a metallic microsphere in plasma against a vessel wall, not
     measurements; near-wall forces are off by default, as in the paper, which lumps them into w.
 

@@ -314,8 +314,8 @@ def wall_query(seg, p0, p1, p2, normal):
     the lumen; ``inf`` without segments.
 
     Per segment the distance is exact; over the tree it is the minimum, the deepest segment's,
-    as in :meth:`microrobot_control.vessel.Phantom.signed_distance`. A segment's distance is at
-    least ``|p - mid| - reach``, so segments whose bound cannot beat the best so far are skipped
+    as in :meth:`microrobot_control.world.vessel.Phantom.signed_distance`. A segment's distance is
+    at least ``|p - mid| - reach``, so segments whose bound cannot beat the best so far are skipped
     without computing their distance (most of them, in a tree).
     """
     n_seg = seg.shape[0]
@@ -554,10 +554,10 @@ def _closed_loop(
     timelines_state,
     summary,
 ):
-    """The in-process loop of :func:`microrobot_control.simulation.simulate` over ``len(p_d)``
-    physics steps of ``dt_ns`` (errors summed from step ``first``, and over the last window
-    from step ``last``), frames on the schedule ``exposure_step`` / ``delivered`` /
-    ``act_ns`` (:class:`microrobot_control.timing.FrameSchedule`).
+    """The in-process loop of :func:`microrobot_control.experiments.simulation.simulate` over
+    ``len(p_d)`` physics steps of ``dt_ns`` (errors summed from step ``first``, and over the last
+    window from step ``last``), frames on the schedule ``exposure_step`` / ``delivered`` /
+    ``act_ns`` (:class:`microrobot_control.world.timing.FrameSchedule`).
 
     At each delivered frame (exposed at the start of its step): the observer predicts its
     estimate exactly from the last frame through the gradients that acted (as it models them:

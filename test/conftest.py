@@ -10,8 +10,13 @@ import pytest
 import yaml
 
 from microrobot_control.config import Robot, Scenario, load_robot, load_scenario, parse_yaml
-from microrobot_control.design import DesignSettings, SynthesisReport, load_design, synthesize
-from microrobot_control.gains import Gains, read_gains
+from microrobot_control.control.design import (
+    DesignSettings,
+    SynthesisReport,
+    load_design,
+    synthesize,
+)
+from microrobot_control.control.gains import Gains, read_gains
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -130,7 +135,7 @@ def ros_context() -> Iterator[Any]:
 @pytest.fixture(scope="session")
 def phantom() -> Any:
     """The bundled vessel phantom (config/vessel_phantom.yaml)."""
-    from microrobot_control.vessel import load_phantom
+    from microrobot_control.world.vessel import load_phantom
 
     return load_phantom(CONFIG / "vessel_phantom.yaml")
 
@@ -138,7 +143,7 @@ def phantom() -> Any:
 @pytest.fixture(scope="session")
 def mapping(phantom: Any) -> Any:
     """The Falcon-to-vessel mapping fitted to the bundled phantom."""
-    from microrobot_control.joystick import WorkspaceMapping
+    from microrobot_control.teleop.joystick import WorkspaceMapping
 
     return WorkspaceMapping.fit_to_phantom(phantom)
 

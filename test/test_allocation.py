@@ -7,10 +7,10 @@ import itertools
 import numpy as np
 import pytest
 
-from microrobot_control.allocation import Allocation, AllocationError, Allocator
-from microrobot_control.coils import CoilSystem, FieldCache, load_coils
+from microrobot_control.actuation.allocation import Allocation, AllocationError, Allocator
+from microrobot_control.actuation.coils import CoilSystem, FieldCache, load_coils
 from microrobot_control.config import CONFIG_DIR, load_robot
-from microrobot_control.vessel import load_phantom
+from microrobot_control.world.vessel import load_phantom
 
 M = np.array([0.0, 0.0, 1.0])
 B0 = 0.015

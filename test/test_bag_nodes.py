@@ -27,9 +27,8 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from microrobot_control import bags
+from microrobot_control import bags, interface, ros
 from microrobot_control.bags import RawBagWriter
-from microrobot_control.nodes import common
 from microrobot_control.nodes.bag_player import BagPlayer
 from microrobot_control.nodes.bag_recorder import BagRecorder
 
@@ -101,25 +100,25 @@ class Probe(Node):
 
     def __init__(self, context) -> None:
         super().__init__("probe", context=context)
-        self.clock_pub = self.create_publisher(Clock, common.CLOCK, common.CLOCK_QOS)
+        self.clock_pub = self.create_publisher(Clock, interface.CLOCK, ros.CLOCK_QOS)
         self.references: list[tuple[int, tuple[float, float, float]]] = []
         self.poses: list[tuple[int, float]] = []
         self.ref_sub = self.create_subscription(
-            MultiDOFJointTrajectory, common.REFERENCE, self.on_reference, common.REFERENCE_QOS
+            MultiDOFJointTrajectory, interface.REFERENCE, self.on_reference, ros.REFERENCE_QOS
         )
         self.pose_sub = self.create_subscription(
-            PoseStamped, common.FALCON_POSE, self.on_pose, common.CHAIN_QOS
+            PoseStamped, interface.FALCON_POSE, self.on_pose, ros.CHAIN_QOS
         )
 
     def on_reference(self, msg: MultiDOFJointTrajectory) -> None:
         tr = msg.points[0].transforms[0].translation
-        self.references.append((common.stamp_to_ns(msg.header.stamp), (tr.x, tr.y, tr.z)))
+        self.references.append((ros.stamp_to_ns(msg.header.stamp), (tr.x, tr.y, tr.z)))
 
     def on_pose(self, msg: PoseStamped) -> None:
-        self.poses.append((common.stamp_to_ns(msg.header.stamp), msg.pose.position.x))
+        self.poses.append((ros.stamp_to_ns(msg.header.stamp), msg.pose.position.x))
 
     def tick(self, ns: int) -> None:
-        self.clock_pub.publish(Clock(clock=common.ns_to_stamp(ns)))
+        self.clock_pub.publish(Clock(clock=ros.ns_to_stamp(ns)))
 
 
 @contextlib.contextmanager
@@ -254,7 +253,7 @@ def test_player_rejects_bad_parameters(ctx, tmp_path: Path) -> None:
         ([Parameter("bag", value=str(path)), Parameter("linger", value="long")], "linger"),
     ]
     for overrides, match in cases:
-        with pytest.raises(common.NodeConfigError, match=match):
+        with pytest.raises(ros.NodeConfigError, match=match):
             BagPlayer(context=ctx, parameter_overrides=overrides)
 
 
@@ -269,7 +268,7 @@ def test_drain_takes_what_the_subscriptions_hold_after_a_stop(ctx, tmp_path: Pat
         ],
     )
     source = Node("source", context=ctx)
-    pub = source.create_publisher(PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS)
+    pub = source.create_publisher(PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(recorder)
     try:
@@ -277,11 +276,11 @@ def test_drain_takes_what_the_subscriptions_hold_after_a_stop(ctx, tmp_path: Pat
         n = 300
         for k in range(n):
             msg = PointStamped()
-            msg.header.stamp = common.ns_to_stamp(1_000_000 * (k + 1))
+            msg.header.stamp = ros.ns_to_stamp(1_000_000 * (k + 1))
             pub.publish(msg)
         assert pub.wait_for_all_acked(Duration(seconds=10))
         assert recorder.received == 0  # nothing taken yet: the executor did not spin
-        assert common.drain(executor, [recorder], timeout_s=20.0) == n
+        assert ros.drain(executor, [recorder], timeout_s=20.0) == n
         assert recorder.received == n
     finally:
         executor.shutdown()
@@ -301,10 +300,10 @@ def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
         ],
     )
     source = Node("source", context=ctx)
-    meas_pub = source.create_publisher(PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS)
-    truth_pub = source.create_publisher(Odometry, common.GROUND_TRUTH, common.CHAIN_QOS)
+    meas_pub = source.create_publisher(PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS)
+    truth_pub = source.create_publisher(Odometry, interface.GROUND_TRUTH, ros.CHAIN_QOS)
     # (CHAIN_QOS's depth for the clock too: this test publishes in a burst, the plant does not.)
-    clock_pub = source.create_publisher(Clock, common.CLOCK, common.CHAIN_QOS)
+    clock_pub = source.create_publisher(Clock, interface.CLOCK, ros.CHAIN_QOS)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(recorder)
     executor.add_node(source)
@@ -320,7 +319,7 @@ def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
         sent: list[tuple[int, int]] = []  # around each measurement's publish, wall clock
         for k in range(n):
             ns = 1_000_000 * k
-            stamp = common.ns_to_stamp(ns)
+            stamp = ros.ns_to_stamp(ns)
             meas = PointStamped()
             meas.header.stamp = stamp
             meas.point.x = k * 1e-6
@@ -388,7 +387,7 @@ def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
     # The publisher's offered profile as the graph tells it (DDS discovery carries reliability
     # and durability, not history or depth: rosbag2 records those as unknown and 0 too).
     truth_qos = by_name["/ground_truth"]["offered_qos_profiles"]
-    chain = common.CHAIN_QOS
+    chain = ros.CHAIN_QOS
     assert [(q["reliability"], q["durability"]) for q in truth_qos] == [
         (chain.reliability.name.lower(), chain.durability.name.lower())
     ]
@@ -413,14 +412,14 @@ def test_recorder_subscribes_to_its_gate_topic_once_the_writers_matched(ctx, tmp
         ],
     )
     source = Node("source", context=ctx)
-    meas_pub = source.create_publisher(PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS)
+    meas_pub = source.create_publisher(PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(recorder)
     executor.add_node(source)
     try:
         spin_for(executor, 1.0)
         assert meas_pub.get_subscription_count() == 0  # no writer of state_estimate yet
-        estimate_pub = source.create_publisher(Odometry, common.STATE_ESTIMATE, common.CHAIN_QOS)
+        estimate_pub = source.create_publisher(Odometry, interface.STATE_ESTIMATE, ros.CHAIN_QOS)
         assert spin_until(executor, lambda: meas_pub.get_subscription_count() == 1)
         assert estimate_pub.get_subscription_count() == 1
     finally:
@@ -431,7 +430,7 @@ def test_recorder_subscribes_to_its_gate_topic_once_the_writers_matched(ctx, tmp
 
 
 def test_recorder_refuses_a_gate_topic_it_does_not_record(ctx, tmp_path) -> None:
-    with pytest.raises(common.NodeConfigError, match="gate topic 'applied_gradient'"):
+    with pytest.raises(ros.NodeConfigError, match="gate topic 'applied_gradient'"):
         BagRecorder(
             context=ctx,
             parameter_overrides=[
@@ -493,7 +492,7 @@ def test_recorder_process_closes_the_bag_on_sigint(tmp_path: Path) -> None:
     proc = subprocess.Popen(args, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()  # the node logs "recording N topics" once it is up
-        assert f"recording {len(common.TOPIC_TYPES)} topics" in line, line
+        assert f"recording {len(interface.TOPIC_TYPES)} topics" in line, line
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:
@@ -503,6 +502,6 @@ def test_recorder_process_closes_the_bag_on_sigint(tmp_path: Path) -> None:
     assert proc.returncode == 0, err
     assert "Traceback" not in err
     meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert len(meta["topics_with_message_count"]) == len(common.TOPIC_TYPES)
+    assert len(meta["topics_with_message_count"]) == len(interface.TOPIC_TYPES)
     session = bags.read_session(out)
     assert session.counts["/ground_truth"] == 0

@@ -18,17 +18,17 @@ from rclpy.context import Context
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 
-from microrobot_control.bag_repair import BagRepairError, repair_bag
+from microrobot_control import interface, ros
 from microrobot_control.bags import RawBagWriter
-from microrobot_control.nodes import common
+from microrobot_control.bags.repair import BagRepairError, repair_bag
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def point(stamp_ns: int, x: float) -> bytes:
     msg = PointStamped()
-    msg.header.stamp = common.ns_to_stamp(stamp_ns)
-    msg.header.frame_id = common.VESSEL_FRAME
+    msg.header.stamp = ros.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = interface.VESSEL_FRAME
     msg.point.x = x
     return serialize_message(msg)
 
@@ -100,7 +100,7 @@ def test_kill_9_of_the_recorder_loses_at_most_the_last_second(tmp_path):
     ctx = Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("camera", context=ctx)
-    pub = node.create_publisher(PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS)
+    pub = node.create_publisher(PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS)
     try:
         deadline = time.monotonic() + 60.0
         while pub.get_subscription_count() < 1:

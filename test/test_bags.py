@@ -18,7 +18,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 from microrobot_control import bags
 from microrobot_control.bags import BagError, RawBagWriter
-from microrobot_control.reference import LissajousReference
+from microrobot_control.world.reference import LissajousReference
 
 REPO = Path(__file__).resolve().parents[1]
 BUNDLED = REPO / "bags" / "synthetic_reference_60s"

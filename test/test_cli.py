@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from microrobot_control.cli import main
-from microrobot_control.gains import read_gains, write_gains
+from microrobot_control.control.gains import read_gains, write_gains
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"

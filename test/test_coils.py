@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from microrobot_control.coils import (
+from microrobot_control.actuation.coils import (
     CoilSystem,
     FieldCache,
     load_coils,
@@ -20,7 +20,7 @@ from microrobot_control.coils import (
 )
 from microrobot_control.config import CONFIG_DIR, parse_yaml
 from microrobot_control.errors import ConfigError
-from microrobot_control.vessel import load_phantom
+from microrobot_control.world.vessel import load_phantom
 
 COILS = CONFIG_DIR / "ema_coils.yaml"
 PHANTOM = CONFIG_DIR / "vessel_phantom.yaml"
@@ -285,7 +285,7 @@ def test_cell_table_matches_corners(cache: FieldCache):
 
 
 def test_cache_for_other_coils_is_refused(cache: FieldCache):
-    from microrobot_control.allocation import AllocationError, Allocator
+    from microrobot_control.actuation.allocation import AllocationError, Allocator
 
     loop = {"type": "loop", "radius": 0.05, "position": [0, 0, 0], "axis": [0, 0, 1]}
     small = _system(*(_coil(f"c{i}", [loop]) for i in range(8)))

@@ -1,4 +1,5 @@
-"""The 1D comparison of Sec. 4.1 (microrobot_control.compare): LMI designs, GPC, PID and LQG."""
+"""The 1D comparison of Sec. 4.1 (microrobot_control.experiments.compare): LMI designs, GPC, PID and
+LQG."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from microrobot_control.compare import (
+from microrobot_control.experiments.compare import (
     CONTROLLERS,
     GPC,
     GPC_SETTINGS,

@@ -7,7 +7,7 @@ import re
 import subprocess
 from pathlib import Path
 
-from microrobot_control.nodes import common
+from microrobot_control import interface
 
 ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ROOT / "docs" / "design.md"
@@ -28,7 +28,9 @@ def documented_topics() -> dict[str, str]:
 def test_the_design_documents_every_topic_with_the_type_the_code_uses():
     documented = documented_topics()
     # vessel/markers is published, not recorded: the phantom file is its record
-    code = dict(common.TOPIC_TYPES, **{common.VESSEL_MARKERS: "visualization_msgs/msg/MarkerArray"})
+    code = dict(
+        interface.TOPIC_TYPES, **{interface.VESSEL_MARKERS: "visualization_msgs/msg/MarkerArray"}
+    )
     assert documented == {name.lstrip("/"): kind for name, kind in code.items()}
 
 

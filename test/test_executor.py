@@ -16,8 +16,8 @@ from rcl_interfaces.srv import GetParameters
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-from microrobot_control.nodes import common
-from microrobot_control.nodes.executor import LeanExecutor
+from microrobot_control import ros
+from microrobot_control.ros.executor import LeanExecutor
 
 
 def spin_until(executor, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
@@ -29,7 +29,7 @@ def spin_until(executor, predicate: Callable[[], bool], timeout: float = 5.0) ->
 
 def point(k: int) -> PointStamped:
     msg = PointStamped()
-    msg.header.stamp = common.ns_to_stamp(k)
+    msg.header.stamp = ros.ns_to_stamp(k)
     msg.point.x = float(k)
     return msg
 
@@ -38,8 +38,8 @@ def test_delivers_every_message_in_order_and_runs_timers(ros_context: Context) -
     node = rclpy.create_node("lean_test", context=ros_context)
     got: list[float] = []
     ticks: list[float] = []
-    node.create_subscription(PointStamped, "p", lambda m: got.append(m.point.x), common.CHAIN_QOS)
-    pub = node.create_publisher(PointStamped, "p", common.CHAIN_QOS)
+    node.create_subscription(PointStamped, "p", lambda m: got.append(m.point.x), ros.CHAIN_QOS)
+    pub = node.create_publisher(PointStamped, "p", ros.CHAIN_QOS)
     node.create_timer(0.01, lambda: ticks.append(time.monotonic()))
     executor = LeanExecutor(context=ros_context)
     executor.add_node(node)
@@ -58,12 +58,12 @@ def test_delivers_every_message_in_order_and_runs_timers(ros_context: Context) -
 
 def test_message_info_callbacks_and_entities_made_while_spinning(ros_context: Context) -> None:
     node = rclpy.create_node("lean_test", context=ros_context)
-    pub = node.create_publisher(PointStamped, "p", common.CHAIN_QOS)
+    pub = node.create_publisher(PointStamped, "p", ros.CHAIN_QOS)
     executor = LeanExecutor(context=ros_context)
     executor.add_node(node)
     first: list[float] = []
     sub = node.create_subscription(
-        PointStamped, "p", lambda m: first.append(m.point.x), common.CHAIN_QOS
+        PointStamped, "p", lambda m: first.append(m.point.x), ros.CHAIN_QOS
     )
     try:
         assert spin_until(executor, lambda: pub.get_subscription_count() == 1)
@@ -73,7 +73,7 @@ def test_message_info_callbacks_and_entities_made_while_spinning(ros_context: Co
         node.destroy_subscription(sub)
         infos: list[dict] = []
         node.create_subscription(
-            PointStamped, "p", lambda m, info: infos.append(info), common.CHAIN_QOS
+            PointStamped, "p", lambda m, info: infos.append(info), ros.CHAIN_QOS
         )
         assert spin_until(executor, lambda: pub.get_subscription_count() == 1)
         pub.publish(point(2))
@@ -120,7 +120,7 @@ def test_parameter_services_are_answered(ros_context: Context) -> None:
 
 def test_shutdown_of_the_context_ends_the_spin(ros_context: Context) -> None:
     node = rclpy.create_node("lean_test", context=ros_context)
-    node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
+    node.create_subscription(PointStamped, "p", lambda m: None, ros.CHAIN_QOS)
     executor = LeanExecutor(context=ros_context, housekeeping_period_s=10.0)
     executor.add_node(node)
     executor.spin_once(timeout_sec=0.0)  # the housekeeping turn; the next is on the hot path
@@ -139,17 +139,17 @@ def test_housekeeping_period_must_be_positive(ros_context: Context) -> None:
 
 def test_make_executor_follows_the_environment_variable(ros_context: Context, monkeypatch) -> None:
     monkeypatch.setenv("MICROROBOT_EXECUTOR", "fast")
-    with pytest.raises(common.NodeConfigError, match="MICROROBOT_EXECUTOR='fast'"):
-        common.make_executor(context=ros_context)
+    with pytest.raises(ros.NodeConfigError, match="MICROROBOT_EXECUTOR='fast'"):
+        ros.make_executor(context=ros_context)
     for kind, expected in (("lean", LeanExecutor), ("single", SingleThreadedExecutor)):
         monkeypatch.setenv("MICROROBOT_EXECUTOR", kind)
-        executor = common.make_executor(context=ros_context)
+        executor = ros.make_executor(context=ros_context)
         try:
             assert type(executor) is expected
         finally:
             executor.shutdown()
     monkeypatch.delenv("MICROROBOT_EXECUTOR")
-    executor = common.make_executor(context=ros_context)
+    executor = ros.make_executor(context=ros_context)
     try:
         assert type(executor) is LeanExecutor
     finally:
@@ -158,7 +158,7 @@ def test_make_executor_follows_the_environment_variable(ros_context: Context, mo
 
 def test_shutdown_from_another_thread_while_spinning(ros_context: Context) -> None:
     node = rclpy.create_node("lean_test", context=ros_context)
-    node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
+    node.create_subscription(PointStamped, "p", lambda m: None, ros.CHAIN_QOS)
     executor = LeanExecutor(context=ros_context, housekeeping_period_s=10.0)
     executor.add_node(node)
     executor.spin_once(timeout_sec=0.0)
@@ -184,7 +184,7 @@ def test_shutdown_from_another_thread_while_spinning(ros_context: Context) -> No
 
 def test_entities_destroyed_in_callbacks_do_not_stop_the_spin(ros_context: Context) -> None:
     node = rclpy.create_node("lean_test", context=ros_context)
-    sub = node.create_subscription(PointStamped, "p", lambda m: None, common.CHAIN_QOS)
+    sub = node.create_subscription(PointStamped, "p", lambda m: None, ros.CHAIN_QOS)
     fired: list[str] = []
 
     def once() -> None:

@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 
 from microrobot_control.errors import MicrorobotError
-from microrobot_control.falcon import kinematics as kin
-from microrobot_control.falcon.device import FalconDevice, FalconState, HomingState
-from microrobot_control.falcon.emulator import RUNNING, EmulatedFalcon
-from microrobot_control.falcon.errors import (
+from microrobot_control.teleop.falcon import kinematics as kin
+from microrobot_control.teleop.falcon.device import FalconDevice, FalconState, HomingState
+from microrobot_control.teleop.falcon.emulator import RUNNING, EmulatedFalcon
+from microrobot_control.teleop.falcon.errors import (
     DeviceLost,
     FalconNotFound,
     FalconTimeout,
     FirmwareError,
     KinematicsError,
 )
-from microrobot_control.falcon.firmware import load_firmware
-from microrobot_control.falcon.protocol import (
+from microrobot_control.teleop.falcon.firmware import load_firmware
+from microrobot_control.teleop.falcon.protocol import (
     HANDSHAKE_QUERY,
     LED_BLUE,
     LED_GREEN,
@@ -30,7 +30,7 @@ from microrobot_control.falcon.protocol import (
     UPLOAD_BAUD,
     encode_status,
 )
-from microrobot_control.falcon.transport import PyFtdiTransport, Transport
+from microrobot_control.teleop.falcon.transport import PyFtdiTransport, Transport
 
 FIRMWARE_SIZE = 1000  # [bytes] 17 chunks of 62 (the last one short)
 

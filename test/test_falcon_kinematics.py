@@ -7,8 +7,8 @@ from math import pi
 import numpy as np
 import pytest
 
-from microrobot_control.falcon import kinematics as kin
-from microrobot_control.falcon.errors import FalconError, KinematicsError
+from microrobot_control.teleop.falcon import kinematics as kin
+from microrobot_control.teleop.falcon.errors import FalconError, KinematicsError
 
 RNG_SEED = 11
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from microrobot_control.errors import MicrorobotError
-from microrobot_control.falcon.errors import FalconError, PacketError
-from microrobot_control.falcon.protocol import (
+from microrobot_control.teleop.falcon.errors import FalconError, PacketError
+from microrobot_control.teleop.falcon.protocol import (
     LED_BLUE,
     LED_GREEN,
     LED_RED,

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from microrobot_control.nodes import common
+from microrobot_control.live import fault_log
 
 
 class _Logger:
@@ -20,13 +20,13 @@ class _Logger:
 @pytest.fixture
 def clock(monkeypatch):
     now = [1000.0]
-    monkeypatch.setattr(common.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(fault_log.time, "monotonic", lambda: now[0])
     return now
 
 
 def test_a_fault_repeated_at_1_khz_is_logged_once_a_second(clock) -> None:
     logger = _Logger()
-    log = common.FaultLog(logger, prefix="zero gradient: ", period_s=1.0)
+    log = fault_log.FaultLog(logger, prefix="zero gradient: ", period_s=1.0)
     for k in range(2500):
         message = log("stale command", f"{k} ms old")
         clock[0] += 0.001
@@ -39,7 +39,7 @@ def test_a_fault_repeated_at_1_khz_is_logged_once_a_second(clock) -> None:
 
 def test_another_kind_is_logged_at_once_but_not_faster_than_ten_a_second(clock) -> None:
     logger = _Logger()
-    log = common.FaultLog(logger, period_s=1.0)
+    log = fault_log.FaultLog(logger, period_s=1.0)
     log("stale command")
     clock[0] += 0.2
     log("allocation failed", "outside the field cache")

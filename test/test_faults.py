@@ -36,7 +36,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-from microrobot_control.nodes import common
+from microrobot_control import interface, ros
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -59,9 +59,9 @@ class Rig:
         self.rng = np.random.default_rng(5)
         self.lock = threading.Lock()
         n = self.node
-        self.measured = n.create_publisher(PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS)
+        self.measured = n.create_publisher(PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS)
         self.reference = n.create_publisher(
-            MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS
+            MultiDOFJointTrajectory, interface.REFERENCE, ros.REFERENCE_QOS
         )
         self.commands: list[tuple[float, np.ndarray]] = []  # (receive time [s], u)
         self.applied: list[tuple[float, int, np.ndarray]] = []  # (receive time, stamp, u)
@@ -69,13 +69,13 @@ class Rig:
         self.diagnostics: list[tuple[float, str, int, str]] = []  # (t, node, level, message)
         self.frames = 0
         self.fault: Callable[[int, np.ndarray], list[tuple[int, np.ndarray]]] | None = None
-        n.create_subscription(Vector3Stamped, common.GRADIENT_COMMAND, self._on_command, 100)
+        n.create_subscription(Vector3Stamped, interface.GRADIENT_COMMAND, self._on_command, 100)
         n.create_subscription(
-            Vector3Stamped, common.APPLIED_GRADIENT, self._on_applied, common.LATEST_QOS
+            Vector3Stamped, interface.APPLIED_GRADIENT, self._on_applied, ros.LATEST_QOS
         )
-        n.create_subscription(JointState, common.COIL_CURRENTS, self._on_currents, 100)
+        n.create_subscription(JointState, interface.COIL_CURRENTS, self._on_currents, 100)
         n.create_subscription(
-            DiagnosticArray, common.DIAGNOSTICS, self._on_diagnostics, common.DIAGNOSTICS_QOS
+            DiagnosticArray, interface.DIAGNOSTICS, self._on_diagnostics, ros.DIAGNOSTICS_QOS
         )
         self.streaming = False
         n.create_timer(FRAME_S, self._frame)
@@ -94,7 +94,7 @@ class Rig:
     def _on_applied(self, msg) -> None:
         with self.lock:
             self.applied.append(
-                (time.monotonic(), common.stamp_to_ns(msg.header.stamp), _vec(msg.vector))
+                (time.monotonic(), ros.stamp_to_ns(msg.header.stamp), _vec(msg.vector))
             )
 
     def _on_currents(self, msg) -> None:
@@ -114,12 +114,12 @@ class Rig:
         frames = [(now, y)] if self.fault is None else self.fault(now, y)
         for stamp, value in frames:
             msg = PointStamped()
-            msg.header.stamp = common.ns_to_stamp(stamp)
-            msg.header.frame_id = common.VESSEL_FRAME
+            msg.header.stamp = ros.ns_to_stamp(stamp)
+            msg.header.frame_id = interface.VESSEL_FRAME
             msg.point.x, msg.point.y, msg.point.z = (float(v) for v in value)
             self.measured.publish(msg)
         ref = MultiDOFJointTrajectory()
-        ref.header.stamp = common.ns_to_stamp(now)
+        ref.header.stamp = ros.ns_to_stamp(now)
         point = MultiDOFJointTrajectoryPoint()
         point.transforms.append(_transform(P0))
         point.velocities.append(_twist())
@@ -423,8 +423,8 @@ def test_a_late_subscriber_to_coil_currents_gets_no_old_setpoints(rig_and_chain)
     for qos in (asked, QoSProfile(depth=1000)):
         rig.node.create_subscription(
             JointState,
-            common.COIL_CURRENTS,
-            lambda m: got.append((time.time_ns() - common.stamp_to_ns(m.header.stamp)) * 1e-9),
+            interface.COIL_CURRENTS,
+            lambda m: got.append((time.time_ns() - ros.stamp_to_ns(m.header.stamp)) * 1e-9),
             qos,
         )
     time.sleep(1.0)
@@ -436,11 +436,11 @@ def test_a_second_publisher_on_gradient_command_is_a_fault_and_never_obeyed(rig_
     rig, chain = rig_and_chain
     running_clean(rig, chain)
     forged = np.array([0.05, -0.05, 0.05])
-    pub = rig.node.create_publisher(Vector3Stamped, common.GRADIENT_COMMAND, common.CHAIN_QOS)
+    pub = rig.node.create_publisher(Vector3Stamped, interface.GRADIENT_COMMAND, ros.CHAIN_QOS)
     t0 = time.monotonic()
 
     def send():
-        msg = common.vector3_stamped(rig.node.get_clock().now().nanoseconds, forged)
+        msg = ros.vector3_stamped(rig.node.get_clock().now().nanoseconds, forged)
         pub.publish(msg)
 
     timer = rig.node.create_timer(0.003, send)
@@ -463,11 +463,11 @@ def test_another_publisher_on_applied_gradient_is_an_error_and_stops_the_estimat
     rig, chain = rig_and_chain
     running_clean(rig, chain)
     t0 = time.monotonic()
-    forger = rig.node.create_publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.CHAIN_QOS)
+    forger = rig.node.create_publisher(Vector3Stamped, interface.APPLIED_GRADIENT, ros.CHAIN_QOS)
     timer = rig.node.create_timer(
         0.005,
         lambda: forger.publish(
-            common.vector3_stamped(rig.node.get_clock().now().nanoseconds, [0.05, 0.05, 0.05])
+            ros.vector3_stamped(rig.node.get_clock().now().nanoseconds, [0.05, 0.05, 0.05])
         ),
     )
     assert rig.wait(

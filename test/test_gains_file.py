@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.certificates import summarize, verify_gains
 from microrobot_control.config import CONFIG_DIR
-from microrobot_control.gains import read_gains
+from microrobot_control.control.certificates import summarize, verify_gains
+from microrobot_control.control.gains import read_gains
 
 
 def test_bundled_gains_verify():
@@ -24,7 +24,7 @@ def test_bundled_gains_are_the_default_design(default_gains):
 
 
 def test_delay_margins():
-    from microrobot_control.certificates import delay_margin, sampled_loop_matrix
+    from microrobot_control.control.certificates import delay_margin, sampled_loop_matrix
 
     default = read_gains(CONFIG_DIR / "gains.yaml")
     realtime = read_gains(CONFIG_DIR / "gains_realtime.yaml")
@@ -49,7 +49,7 @@ def test_delay_margins():
 
 
 def test_bundled_gains_record_their_period_and_certified_delay():
-    from microrobot_control.certificates import certified_delay
+    from microrobot_control.control.certificates import certified_delay
 
     for name, delay in (("gains.yaml", 16e-3), ("gains_realtime.yaml", 20e-3)):
         gains = read_gains(CONFIG_DIR / name)

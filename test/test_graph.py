@@ -24,8 +24,8 @@ from microrobot_control.bags import (
     write_reference_bag,
 )
 from microrobot_control.config import CONFIG_DIR, load_robot
-from microrobot_control.gains import read_gains
-from microrobot_control.metrics import RUNAWAY_M
+from microrobot_control.control.gains import read_gains
+from microrobot_control.experiments.metrics import RUNAWAY_M
 
 REPO = Path(__file__).resolve().parent.parent
 RUN_GRAPH = REPO / "scripts" / "run_graph"
@@ -315,9 +315,9 @@ def test_lockstep_graph_is_the_simulation_under_the_timing_model(
     coils holding a command through lost frames (the graph's way): the same run, step by step."""
     from microrobot_control.cli import main as microrobot
     from microrobot_control.config import load_scenario
-    from microrobot_control.gains import read_gains
-    from microrobot_control.simulation import simulate
-    from microrobot_control.timing import Stall, TimingModel
+    from microrobot_control.control.gains import read_gains
+    from microrobot_control.experiments.simulation import simulate
+    from microrobot_control.world.timing import Stall, TimingModel
 
     gains_file = CONFIG_DIR / "gains.yaml"
     if camera_rate is not None:  # gains for the camera's period (the nodes refuse others)

@@ -7,7 +7,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from microrobot_control.haptics import HapticGuidance, HapticSettings
+from microrobot_control.teleop.haptics import HapticGuidance, HapticSettings
 
 ROBOT_RADIUS = 0.25e-3
 FAST = HapticSettings(rate_limit=1e9)  # static checks: no rate limit in the way

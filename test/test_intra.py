@@ -12,15 +12,15 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.context import Context
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from microrobot_control.nodes import common
-from microrobot_control.nodes.executor import LeanExecutor
-from microrobot_control.nodes.intra import IntraProcessBus, IntraProcessError, merged_qos
+from microrobot_control import ros
+from microrobot_control.ros.executor import LeanExecutor
+from microrobot_control.ros.intra import IntraProcessBus, IntraProcessError, merged_qos
 
 
 @pytest.fixture(autouse=True)
 def no_bus_left_installed() -> Iterator[None]:
     yield
-    common.use_intra_process(None)
+    ros.use_intra_process(None)
 
 
 def spin_until(executor, predicate, timeout: float = 5.0) -> bool:
@@ -31,14 +31,14 @@ def spin_until(executor, predicate, timeout: float = 5.0) -> bool:
 
 
 def test_merged_qos_accepts_every_publisher_any_profile_accepts() -> None:
-    merged = merged_qos([common.INPUT_QOS, common.CHAIN_QOS, common.LATEST_QOS])
+    merged = merged_qos([ros.INPUT_QOS, ros.CHAIN_QOS, ros.LATEST_QOS])
     assert merged.reliability == ReliabilityPolicy.RELIABLE
     assert merged.durability == DurabilityPolicy.VOLATILE  # a volatile publisher still matches
     assert merged.depth == 1000
-    latched = merged_qos([common.CHAIN_QOS, common.MARKERS_QOS])
+    latched = merged_qos([ros.CHAIN_QOS, ros.MARKERS_QOS])
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1000
     lossy = merged_qos(
-        [common.LATEST_QOS, QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)]
+        [ros.LATEST_QOS, QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)]
     )
     assert lossy.reliability == ReliabilityPolicy.BEST_EFFORT and lossy.depth == 5
     with pytest.raises(ValueError):
@@ -49,14 +49,14 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(ros_context: Con
     """A -> 'command' -> B -> 'applied' -> A, fed by an outside 'measured' topic: each callback
     finishes before the next starts, and an outside node sees 'applied' too."""
     bus = IntraProcessBus(["command", "applied"])
-    common.use_intra_process(bus)
+    ros.use_intra_process(bus)
     events: list[str] = []
     busy: list[str] = []
     try:
         a = rclpy.create_node("a", context=ros_context)
         b = rclpy.create_node("b", context=ros_context)
-        command_pub = common.make_publisher(a, Vector3Stamped, "command", common.CHAIN_QOS)
-        applied_pub = common.make_publisher(b, Vector3Stamped, "applied", common.CHAIN_QOS)
+        command_pub = ros.make_publisher(a, Vector3Stamped, "command", ros.CHAIN_QOS)
+        applied_pub = ros.make_publisher(b, Vector3Stamped, "applied", ros.CHAIN_QOS)
 
         def guarded(name, body):
             def callback(msg):
@@ -69,29 +69,29 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(ros_context: Con
             return callback
 
         def a_measured(msg):
-            command_pub.publish(common.vector3_stamped(msg.header.stamp.nanosec, (1, 2, 3)))
+            command_pub.publish(ros.vector3_stamped(msg.header.stamp.nanosec, (1, 2, 3)))
 
         def b_command(msg):
             applied_pub.publish(msg)
 
-        sub = common.make_subscription(
-            a, PointStamped, "measured", guarded("a.measured", a_measured), common.INPUT_QOS
+        sub = ros.make_subscription(
+            a, PointStamped, "measured", guarded("a.measured", a_measured), ros.INPUT_QOS
         )
         assert sub is None  # registered on the bus, not a subscription of its own
-        common.make_subscription(
-            b, PointStamped, "measured", guarded("b.measured", lambda m: None), common.CHAIN_QOS
+        ros.make_subscription(
+            b, PointStamped, "measured", guarded("b.measured", lambda m: None), ros.CHAIN_QOS
         )
-        common.make_subscription(
-            b, Vector3Stamped, "command", guarded("b.command", b_command), common.CHAIN_QOS
+        ros.make_subscription(
+            b, Vector3Stamped, "command", guarded("b.command", b_command), ros.CHAIN_QOS
         )
-        common.make_subscription(
-            a, Vector3Stamped, "applied", guarded("a.applied", lambda m: None), common.CHAIN_QOS
+        ros.make_subscription(
+            a, Vector3Stamped, "applied", guarded("a.applied", lambda m: None), ros.CHAIN_QOS
         )
     finally:
-        common.use_intra_process(None)
+        ros.use_intra_process(None)
     bus.open()
     with pytest.raises(IntraProcessError, match="after the bus was opened"):
-        bus.subscribe(a, PointStamped, "late", lambda m: None, common.INPUT_QOS, None)
+        bus.subscribe(a, PointStamped, "late", lambda m: None, ros.INPUT_QOS, None)
     # one middleware subscription for the outside topic, none for the local ones
     assert [s.topic_name for s in a.subscriptions] == ["/measured"]
     assert list(b.subscriptions) == []
@@ -99,9 +99,9 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(ros_context: Con
     outside = rclpy.create_node("outside", context=ros_context)
     seen: list[int] = []
     outside.create_subscription(
-        Vector3Stamped, "applied", lambda m: seen.append(m.header.stamp.nanosec), common.CHAIN_QOS
+        Vector3Stamped, "applied", lambda m: seen.append(m.header.stamp.nanosec), ros.CHAIN_QOS
     )
-    measured_pub = outside.create_publisher(PointStamped, "measured", common.CHAIN_QOS)
+    measured_pub = outside.create_publisher(PointStamped, "measured", ros.CHAIN_QOS)
     executor = LeanExecutor(context=ros_context)
     for node in (a, b, outside):
         executor.add_node(node)
@@ -133,9 +133,9 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(ros_context: Con
 def test_one_topic_one_type(ros_context: Context) -> None:
     bus = IntraProcessBus([])
     node = rclpy.create_node("a", context=ros_context)
-    bus.subscribe(node, PointStamped, "x", lambda m: None, common.INPUT_QOS, None)
+    bus.subscribe(node, PointStamped, "x", lambda m: None, ros.INPUT_QOS, None)
     with pytest.raises(IntraProcessError, match="PointStamped and Vector3Stamped"):
-        bus.subscribe(node, Vector3Stamped, "x", lambda m: None, common.INPUT_QOS, None)
+        bus.subscribe(node, Vector3Stamped, "x", lambda m: None, ros.INPUT_QOS, None)
     node.destroy_node()
 
 
@@ -165,7 +165,7 @@ def test_deferred_topics_leave_the_process_after_the_hand_offs() -> None:
         log.append(("local", "estimate", msg))
         gradient.publish(msg + 1)
 
-    bus.subscribe(node, int, "estimate", controller, common.CHAIN_QOS, None)
+    bus.subscribe(node, int, "estimate", controller, ros.CHAIN_QOS, None)
     bus.open()
     estimate.publish(1)
     assert log == [
@@ -186,7 +186,7 @@ def test_a_failing_hand_off_leaves_nothing_queued() -> None:
     def broken(msg) -> None:
         raise RuntimeError("controller bug")
 
-    bus.subscribe(node, int, "estimate", broken, common.CHAIN_QOS, None)
+    bus.subscribe(node, int, "estimate", broken, ros.CHAIN_QOS, None)
     bus.open()
     with pytest.raises(RuntimeError, match="controller bug"):
         estimate.publish(1)
@@ -208,13 +208,13 @@ def test_a_remapped_subscription_gets_the_middleware_not_silence() -> None:
     bus = IntraProcessBus(["estimate"])
     publisher = bus.publisher(_FakeNode(), "estimate", _FakePublisher("estimate", log))
     bus.subscribe(
-        _FakeNode(), int, "estimate", lambda m: log.append(("local", m)), common.CHAIN_QOS, None
+        _FakeNode(), int, "estimate", lambda m: log.append(("local", m)), ros.CHAIN_QOS, None
     )
 
     def make(node, msg_type, topic, callback, qos):
         made.append(topic)
 
-    bus.subscribe(_RemappingNode(), int, "estimate", lambda m: None, common.CHAIN_QOS, make)
+    bus.subscribe(_RemappingNode(), int, "estimate", lambda m: None, ros.CHAIN_QOS, make)
     bus.open()
     assert made == ["/elsewhere"]
     publisher.publish(3)

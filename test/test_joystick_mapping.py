@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.falcon.kinematics import WORKSPACE
-from microrobot_control.joystick import (
+from microrobot_control.teleop.falcon.kinematics import WORKSPACE
+from microrobot_control.teleop.joystick import (
     CENTER_BUTTON,
     DEFAULT_ROTATION,
     FALCON_CENTER,

@@ -6,8 +6,8 @@ import doctest
 
 import pytest
 
-from microrobot_control import loop_clock
-from microrobot_control.loop_clock import DeadlineGrid
+from microrobot_control.live import loop_clock
+from microrobot_control.live.loop_clock import DeadlineGrid
 
 MS = 1_000_000
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from microrobot_control.config import load_robot, load_scenario, parse_yaml
-from microrobot_control.design import load_design
+from microrobot_control.control.design import load_design
 from microrobot_control.errors import ConfigError
 from microrobot_control.model import error_model, plant_model, zoh
 

@@ -10,7 +10,7 @@ import pytest
 
 from microrobot_control.config import CONFIG_DIR
 from microrobot_control.errors import MicrorobotError
-from microrobot_control.montecarlo import (
+from microrobot_control.experiments.montecarlo import (
     REFERENCE_CLEARANCE_M,
     RUN_FIELDS,
     VESSEL_BRANCH,
@@ -20,9 +20,9 @@ from microrobot_control.montecarlo import (
     run_montecarlo,
     summarize,
 )
-from microrobot_control.reference import vessel_reference
-from microrobot_control.simulation import simulate
-from microrobot_control.vessel import load_phantom
+from microrobot_control.experiments.simulation import simulate
+from microrobot_control.world.reference import vessel_reference
+from microrobot_control.world.vessel import load_phantom
 
 DURATION = 2.0
 

@@ -36,18 +36,18 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
+from microrobot_control import interface, ros
 from microrobot_control.config import load_robot, load_scenario
-from microrobot_control.controller import TrackingController
-from microrobot_control.nodes import common
+from microrobot_control.control.controller import TrackingController
+from microrobot_control.control.observer import LuenbergerObserver
 from microrobot_control.nodes.coil_driver import CoilDriver
 from microrobot_control.nodes.controller import ControllerNode
 from microrobot_control.nodes.falcon_joystick import FalconJoystick
 from microrobot_control.nodes.observer import ObserverNode
 from microrobot_control.nodes.plant_simulator import PlantSimulator
-from microrobot_control.observer import LuenbergerObserver
-from microrobot_control.plant import MicrorobotPlant, ScenarioSignals
-from microrobot_control.reference import derivative_consistency
-from microrobot_control.vessel import load_phantom
+from microrobot_control.world.plant import MicrorobotPlant, ScenarioSignals
+from microrobot_control.world.reference import derivative_consistency
+from microrobot_control.world.vessel import load_phantom
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -103,24 +103,24 @@ def vec3(x: Any) -> np.ndarray:
 
 def vector_msg(stamp_ns: int, u: Any) -> Vector3Stamped:
     msg = Vector3Stamped()
-    msg.header.stamp = common.ns_to_stamp(stamp_ns)
-    msg.header.frame_id = common.VESSEL_FRAME
+    msg.header.stamp = ros.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = interface.VESSEL_FRAME
     msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in u)
     return msg
 
 
 def point_msg(stamp_ns: int, y: Any) -> PointStamped:
     msg = PointStamped()
-    msg.header.stamp = common.ns_to_stamp(stamp_ns)
-    msg.header.frame_id = common.VESSEL_FRAME
+    msg.header.stamp = ros.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = interface.VESSEL_FRAME
     msg.point.x, msg.point.y, msg.point.z = (float(v) for v in y)
     return msg
 
 
 def odometry_msg(stamp_ns: int, p: Any, v: Any) -> Odometry:
     msg = Odometry()
-    msg.header.stamp = common.ns_to_stamp(stamp_ns)
-    msg.header.frame_id = common.VESSEL_FRAME
+    msg.header.stamp = ros.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = interface.VESSEL_FRAME
     msg.child_frame_id = "microrobot"
     pos, vel = msg.pose.pose.position, msg.twist.twist.linear
     pos.x, pos.y, pos.z = (float(x) for x in p)
@@ -131,8 +131,8 @@ def odometry_msg(stamp_ns: int, p: Any, v: Any) -> Odometry:
 
 def reference_msg(stamp_ns: int, p: Any, v: Any, a: Any) -> MultiDOFJointTrajectory:
     msg = MultiDOFJointTrajectory()
-    msg.header.stamp = common.ns_to_stamp(stamp_ns)
-    msg.header.frame_id = common.VESSEL_FRAME
+    msg.header.stamp = ros.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = interface.VESSEL_FRAME
     transform = Transform()
     tr = transform.translation
     tr.x, tr.y, tr.z = (float(x) for x in p)
@@ -149,7 +149,7 @@ def reference_msg(stamp_ns: int, p: Any, v: Any, a: Any) -> MultiDOFJointTraject
 
 
 def stamp_ns(msg: Any) -> int:
-    return common.stamp_to_ns(msg.header.stamp)
+    return ros.stamp_to_ns(msg.header.stamp)
 
 
 def stamped(inbox: list, ns: int) -> list:
@@ -170,10 +170,10 @@ class Graph:
         self.executor.add_node(node)
         return node
 
-    def publisher(self, msg_type: Any, topic: str, qos: Any = common.CHAIN_QOS) -> Any:
+    def publisher(self, msg_type: Any, topic: str, qos: Any = ros.CHAIN_QOS) -> Any:
         return self.helper.create_publisher(msg_type, topic, qos)
 
-    def inbox(self, msg_type: Any, topic: str, qos: Any = common.CHAIN_QOS) -> list:
+    def inbox(self, msg_type: Any, topic: str, qos: Any = ros.CHAIN_QOS) -> list:
         received: list = []
         self.helper.create_subscription(msg_type, topic, received.append, qos)
         return received
@@ -237,16 +237,16 @@ def armed(graph: Graph, driver: CoilDriver) -> CoilDriver:
     from rclpy.lifecycle import TransitionCallbackReturn
 
     assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
-    assert graph.spin_until(lambda: driver.count_publishers(common.GRADIENT_COMMAND) == 1)
+    assert graph.spin_until(lambda: driver.count_publishers(interface.GRADIENT_COMMAND) == 1)
     assert driver.trigger_activate() == TransitionCallbackReturn.SUCCESS
     return driver
 
 
 def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME, GRADIENT_ONLY]))
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
     graph.matched(command, measured)
     armed(graph, driver)
     # Lock-step decides by stamps: no /clock at all (the node's clock stays at 0), a step 2.5 s
@@ -259,7 +259,7 @@ def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
     assert graph.spin_until(lambda: len(applied) == 3)
     assert driver.get_clock().now().nanoseconds == 0
     assert [stamp_ns(m) for m in applied] == [t, t + MS, t + 2 * MS]
-    assert applied[0].header.frame_id == common.VESSEL_FRAME
+    assert applied[0].header.frame_id == interface.VESSEL_FRAME
     np.testing.assert_allclose(vec3(applied[0].vector), [U_MAX, -U_MAX, 0.01], rtol=1e-6)
     # a non-finite command latches a fault: zero, and zero after it until a reset
     np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
@@ -283,9 +283,9 @@ def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
 
 def test_coil_driver_lockstep_command_waits_for_its_measurement(graph: Graph) -> None:
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME, GRADIENT_ONLY]))
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
     graph.matched(command, measured)
     armed(graph, driver)
     # a command of a step the plant never published is not applied
@@ -311,10 +311,10 @@ def test_coil_driver_answers_a_repeated_step_again_without_redoing_it(graph: Gra
     from sensor_msgs.msg import JointState
 
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    currents = graph.inbox(JointState, common.COIL_CURRENTS, common.ACTUATION_QOS)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    currents = graph.inbox(JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
     graph.matched(command, measured)
     armed(graph, driver)
     where = [1e-3, 1e-3, 2.5e-3]
@@ -345,9 +345,9 @@ def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
             ],
         )
     )
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
     graph.matched(command, measured)
     armed(graph, driver)
     t = 40 * MS
@@ -360,7 +360,7 @@ def test_coil_driver_scale_keeps_direction(graph: Graph) -> None:
 
 
 def test_coil_driver_rejects_bad_saturation(graph: Graph) -> None:
-    with pytest.raises(common.NodeConfigError, match="saturation"):
+    with pytest.raises(ros.NodeConfigError, match="saturation"):
         CoilDriver(
             context=graph.ctx,
             parameter_overrides=[Parameter("saturation", Parameter.Type.STRING, "bogus")],
@@ -379,8 +379,8 @@ def test_coil_driver_wall_time_stale_and_watchdog(graph: Graph) -> None:
             ],
         )
     )
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
     graph.matched(command)
     armed(graph, driver)
 
@@ -416,8 +416,8 @@ def test_coil_driver_wall_time_refuses_the_future_and_stamps_its_last_zero_now(
             ],
         )
     )
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
     graph.matched(command)
     armed(graph, driver)
     ahead = graph.now_ns() + 1_000 * MS  # a second ahead of the node's (wall) clock
@@ -440,9 +440,9 @@ def test_coil_driver_wall_time_never_allocates_at_a_stale_position(graph: Graph)
             parameter_overrides=[NO_RAMP, Parameter("command_timeout", Parameter.Type.DOUBLE, 0.5)],
         )
     )
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
     graph.matched(command, measured)
     armed(graph, driver)
     where = [1e-3, 1e-3, 2.5e-3]
@@ -463,14 +463,14 @@ def test_coil_driver_wall_time_never_allocates_at_a_stale_position(graph: Graph)
 def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -> None:
     from sensor_msgs.msg import JointState
 
-    from microrobot_control.coils import load_coils
+    from microrobot_control.actuation.coils import load_coils
 
     coils = load_coils(CONFIG / "ema_coils.yaml")
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
-    applied = graph.inbox(Vector3Stamped, common.APPLIED_GRADIENT)
-    currents = graph.inbox(JointState, common.COIL_CURRENTS, common.ACTUATION_QOS)
-    command = graph.publisher(Vector3Stamped, common.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    currents = graph.inbox(JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
     t = 40 * MS
     graph.matched(command, measured)
     armed(graph, driver)
@@ -542,9 +542,9 @@ def assert_estimate(msg: Odometry, p: np.ndarray, v: np.ndarray) -> None:
 
 def test_observer_lockstep_matches_the_class(graph: Graph, scenario) -> None:
     node = graph.add(observer_node(graph))
-    estimates = graph.inbox(Odometry, common.STATE_ESTIMATE)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
-    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    estimates = graph.inbox(Odometry, interface.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
+    applied = graph.publisher(Vector3Stamped, interface.APPLIED_GRADIENT)
     graph.matched(measured, applied)
     expected = reference_observer(scenario)
     y0 = np.array([1.01e-3, 0.99e-3, 2.49e-3])
@@ -556,7 +556,7 @@ def test_observer_lockstep_matches_the_class(graph: Graph, scenario) -> None:
     measured.publish(point_msg(0, y0))
     assert graph.spin_until(lambda: len(estimates) == 1)
     assert stamp_ns(estimates[0]) == 0
-    assert estimates[0].header.frame_id == common.VESSEL_FRAME
+    assert estimates[0].header.frame_id == interface.VESSEL_FRAME
     p, v = expected.update(y0)
     assert_estimate(estimates[0], p, v)
     assert not np.allclose(p, scenario.observer_position0)  # the measurement did count
@@ -593,12 +593,12 @@ def test_observer_lockstep_matches_the_class(graph: Graph, scenario) -> None:
 
 
 def test_observer_refuses_unverified_gains(graph: Graph) -> None:
-    with pytest.raises(common.NodeConfigError, match="verification"):
+    with pytest.raises(ros.NodeConfigError, match="verification"):
         observer_node(graph, Po_x=[1.0, 0.0, 0.0, -1.0])
 
 
 def test_observer_without_gains(graph: Graph) -> None:
-    with pytest.raises(common.NodeConfigError, match="--params-file"):
+    with pytest.raises(ros.NodeConfigError, match="--params-file"):
         ObserverNode(context=graph.ctx, parameter_overrides=[SIM_TIME])
 
 
@@ -627,10 +627,10 @@ def controller_node(graph: Graph, path: Path = GAINS, extra: tuple = (SIM_TIME,)
 
 def test_controller_lockstep_matches_the_class_and_interpolates(graph: Graph, scenario) -> None:
     node = graph.add(controller_node(graph))
-    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
-    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
-    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    commands = graph.inbox(Vector3Stamped, interface.GRADIENT_COMMAND)
+    estimate = graph.publisher(Odometry, interface.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
+    reference = graph.publisher(MultiDOFJointTrajectory, interface.REFERENCE, ros.REFERENCE_QOS)
     graph.matched(estimate, measured, reference)
     expected = reference_controller(scenario)
 
@@ -668,7 +668,7 @@ def test_controller_lockstep_matches_the_class_and_interpolates(graph: Graph, sc
 
 
 def test_controller_refuses_paper_gains(graph: Graph) -> None:
-    with pytest.raises(common.NodeConfigError, match="LMI 38"):
+    with pytest.raises(ros.NodeConfigError, match="LMI 38"):
         controller_node(graph, PAPER_GAINS)
 
 
@@ -677,10 +677,10 @@ def wall_time_controller(graph: Graph, input_timeout: float) -> tuple:
     inputs, matched: (node, commands, estimate, measured, reference)."""
     extra = (Parameter("input_timeout", Parameter.Type.DOUBLE, input_timeout),)
     node = graph.add(controller_node(graph, extra=extra))
-    commands = graph.inbox(Vector3Stamped, common.GRADIENT_COMMAND)
-    estimate = graph.publisher(Odometry, common.STATE_ESTIMATE)
-    measured = graph.publisher(PointStamped, common.MEASURED_POSITION)
-    reference = graph.publisher(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
+    commands = graph.inbox(Vector3Stamped, interface.GRADIENT_COMMAND)
+    estimate = graph.publisher(Odometry, interface.STATE_ESTIMATE)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
+    reference = graph.publisher(MultiDOFJointTrajectory, interface.REFERENCE, ros.REFERENCE_QOS)
     graph.matched(estimate, measured, reference)
     return node, commands, estimate, measured, reference
 
@@ -722,7 +722,7 @@ def test_controller_watches_the_coil_driver_from_its_first_answer(graph: Graph) 
     # (the driver not yet discovered): no fault. From it on, a command left unanswered
     # for coil_driver_timeout is "coil driver silent", latched, and after a reset too.
     node, commands, estimate, measured, reference = wall_time_controller(graph, 5.0)
-    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
+    applied = graph.publisher(Vector3Stamped, interface.APPLIED_GRADIENT, ros.LATEST_QOS)
     graph.matched(applied)
     ref = np.array([[1.0e-3, 1.0e-3, 2.5e-3], np.zeros(3), np.zeros(3)])
     position = ref[0].copy()
@@ -741,7 +741,7 @@ def test_controller_watches_the_coil_driver_from_its_first_answer(graph: Graph) 
     command()
     graph.spin_for(2 * timeout + 0.05)  # unanswered: nobody answers yet
     assert node.supervisor.ok and node.supervisor.latched is None
-    applied.publish(common.vector3_stamped(graph.now_ns(), np.zeros(3)))  # the first answer
+    applied.publish(ros.vector3_stamped(graph.now_ns(), np.zeros(3)))  # the first answer
     assert graph.spin_until(lambda: node.driver_answered)
     for _ in range(2):  # and after a reset, the watch is still on
         command()
@@ -797,7 +797,7 @@ def test_controller_wall_time_refuses_latency_beyond_the_certified_delay(graph: 
 
 
 def test_controller_refuses_a_latency_above_the_certified_one(graph: Graph) -> None:
-    with pytest.raises(common.NodeConfigError, match="max_latency"):
+    with pytest.raises(ros.NodeConfigError, match="max_latency"):
         controller_node(graph, extra=(Parameter("max_latency", Parameter.Type.DOUBLE, 0.05),))
 
 
@@ -817,20 +817,20 @@ def plant_node(graph: Graph, *extra: Parameter) -> PlantSimulator:
 
 
 def test_plant_lockstep_steps_and_retries(graph: Graph, scenario) -> None:
-    truths = graph.inbox(Odometry, common.GROUND_TRUTH)
-    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION)
-    clocks = graph.inbox(Clock, common.CLOCK, common.CLOCK_QOS)
-    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    truths = graph.inbox(Odometry, interface.GROUND_TRUTH)
+    measurements = graph.inbox(PointStamped, interface.MEASURED_POSITION)
+    clocks = graph.inbox(Clock, interface.CLOCK, ros.CLOCK_QOS)
+    applied = graph.publisher(Vector3Stamped, interface.APPLIED_GRADIENT)
     graph.add(plant_node(graph))
     graph.matched(applied)
 
     def clock_at(ns: int) -> bool:
-        return any(common.stamp_to_ns(c.clock) == ns for c in clocks)
+        return any(ros.stamp_to_ns(c.clock) == ns for c in clocks)
 
     assert graph.spin_until(lambda: clock_at(0) and stamped(truths, 0) and stamped(measurements, 0))
     truth0, y0 = stamped(truths, 0)[0], stamped(measurements, 0)[0]
-    assert truth0.header.frame_id == common.VESSEL_FRAME
-    assert y0.header.frame_id == common.VESSEL_FRAME
+    assert truth0.header.frame_id == interface.VESSEL_FRAME
+    assert y0.header.frame_id == interface.VESSEL_FRAME
     np.testing.assert_allclose(vec3(truth0.pose.pose.position), scenario.position0, rtol=1e-12)
     np.testing.assert_allclose(vec3(truth0.twist.twist.linear), scenario.velocity0, atol=1e-15)
     noise = vec3(y0.point) - scenario.position0
@@ -868,9 +868,9 @@ def test_plant_lockstep_republishes_the_clock_with_a_waiting_step(graph: Graph) 
     # /clock every 10 ms of sim time; the graph stops answering at step 3 (as it does after a
     # bag's last reference sample): the clock must still reach 3 ms, with the step published
     # again, or a player waiting for the clock to pass its last sample never ends
-    clocks = graph.inbox(Clock, common.CLOCK, common.CLOCK_QOS)
-    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION)
-    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    clocks = graph.inbox(Clock, interface.CLOCK, ros.CLOCK_QOS)
+    measurements = graph.inbox(PointStamped, interface.MEASURED_POSITION)
+    applied = graph.publisher(Vector3Stamped, interface.APPLIED_GRADIENT)
     graph.add(plant_node(graph, Parameter("clock_period", Parameter.Type.DOUBLE, 0.01)))
     graph.matched(applied)
     for k in range(3):
@@ -878,13 +878,13 @@ def test_plant_lockstep_republishes_the_clock_with_a_waiting_step(graph: Graph) 
         applied.publish(vector_msg(k * MS, np.zeros(3)))
     assert graph.spin_until(
         lambda: (
-            any(common.stamp_to_ns(c.clock) == 3 * MS for c in clocks)
+            any(ros.stamp_to_ns(c.clock) == 3 * MS for c in clocks)
             and len(stamped(measurements, 3 * MS)) >= 2
         )  # published again, with the clock
     )
     # every clock off the 10 ms grid is that of a step published again (the test itself may
     # have been slow to answer steps 1 and 2)
-    for stamp in {common.stamp_to_ns(c.clock) for c in clocks} - {0}:
+    for stamp in {ros.stamp_to_ns(c.clock) for c in clocks} - {0}:
         assert len(stamped(measurements, stamp)) >= 2, stamp
 
 
@@ -894,8 +894,8 @@ def test_plant_realtime_world_keeps_wall_time_and_answers_count(
     """Real time: the physics advances a step per period of wall time whether or not anyone
     answers; measurements are stamped on the step grid; a gradient that answers the step's own
     measurement before the next step counts as on time, a missing one as late."""
-    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION, common.LATEST_QOS)
-    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
+    measurements = graph.inbox(PointStamped, interface.MEASURED_POSITION, ros.LATEST_QOS)
+    applied = graph.publisher(Vector3Stamped, interface.APPLIED_GRADIENT, ros.LATEST_QOS)
     latency_file = tmp_path / "latency.json"
     node = graph.add(
         plant_node(
@@ -943,9 +943,9 @@ def test_plant_realtime_camera_exposes_a_frame_every_period(graph: Graph, tmp_pa
     """Real time with a 100 Hz camera: the physics steps at 1 kHz, frames (measurement and
     truth) go out every 10 ms on the step grid, and every frame interval that ended is on time
     (answered before the next exposure) or late."""
-    measurements = graph.inbox(PointStamped, common.MEASURED_POSITION, common.LATEST_QOS)
-    truths = graph.inbox(Odometry, common.GROUND_TRUTH, common.LATEST_QOS)
-    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT, common.LATEST_QOS)
+    measurements = graph.inbox(PointStamped, interface.MEASURED_POSITION, ros.LATEST_QOS)
+    truths = graph.inbox(Odometry, interface.GROUND_TRUTH, ros.LATEST_QOS)
+    applied = graph.publisher(Vector3Stamped, interface.APPLIED_GRADIENT, ros.LATEST_QOS)
     latency_file = tmp_path / "latency.json"
     node = graph.add(
         plant_node(
@@ -981,9 +981,9 @@ def test_plant_realtime_camera_exposes_a_frame_every_period(graph: Graph, tmp_pa
 
 def test_plant_in_the_phantom_latches_markers_and_holds_the_wall(graph: Graph, scenario) -> None:
     phantom = load_phantom(CONFIG / "vessel_phantom.yaml")
-    truths = graph.inbox(Odometry, common.GROUND_TRUTH)
-    diagnostics = graph.inbox(DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS)
-    applied = graph.publisher(Vector3Stamped, common.APPLIED_GRADIENT)
+    truths = graph.inbox(Odometry, interface.GROUND_TRUTH)
+    diagnostics = graph.inbox(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
+    applied = graph.publisher(Vector3Stamped, interface.APPLIED_GRADIENT)
     graph.add(
         plant_node(
             graph,
@@ -992,7 +992,7 @@ def test_plant_in_the_phantom_latches_markers_and_holds_the_wall(graph: Graph, s
     )
     # A subscriber that joins late still gets the phantom (transient local, published once).
     graph.spin_for(0.3)
-    markers = graph.inbox(MarkerArray, common.VESSEL_MARKERS, common.MARKERS_QOS)
+    markers = graph.inbox(MarkerArray, interface.VESSEL_MARKERS, ros.MARKERS_QOS)
     assert graph.spin_until(lambda: len(markers) == 1)
     array = markers[0].markers
     assert array[0].action == Marker.DELETEALL
@@ -1003,7 +1003,7 @@ def test_plant_in_the_phantom_latches_markers_and_holds_the_wall(graph: Graph, s
         "centerline": Marker.LINE_STRIP,
         "labels": Marker.TEXT_VIEW_FACING,
     }
-    assert all(m.header.frame_id == common.VESSEL_FRAME for m in array)
+    assert all(m.header.frame_id == interface.VESSEL_FRAME for m in array)
     assert {m.text for m in array if m.ns == "labels"} == set(phantom.branches)
     assert len({m.id for m in array}) == len(array)
     joints = [m for m in array if m.ns == "joints"]
@@ -1039,12 +1039,12 @@ def test_plant_refuses_a_start_outside_the_phantom(graph: Graph, tmp_path: Path)
         "frame: vessel\nsegments:\n  - name: tube\n    parent: null\n"
         "    points: [[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]\n    radii: [1.0e-4, 1.0e-4]\n"
     )
-    with pytest.raises(common.NodeConfigError, match="phantom_file: the robot .* does not fit"):
+    with pytest.raises(ros.NodeConfigError, match="phantom_file: the robot .* does not fit"):
         plant_node(graph, Parameter("phantom_file", Parameter.Type.STRING, str(narrow)))
 
 
 def test_plant_lockstep_refuses_sim_time(graph: Graph) -> None:
-    with pytest.raises(common.NodeConfigError, match="use_sim_time"):
+    with pytest.raises(ros.NodeConfigError, match="use_sim_time"):
         plant_node(graph, SIM_TIME, Parameter("mode", Parameter.Type.STRING, "lockstep"))
 
 
@@ -1106,7 +1106,7 @@ def test_bad_configuration_exits_2(
         timeout=60,
     )
     lines = result.stderr.strip().splitlines()
-    assert result.returncode == common.EXIT_CONFIG, result.stderr
+    assert result.returncode == ros.EXIT_CONFIG, result.stderr
     assert "Traceback" not in result.stderr
     assert len(lines) == 1, result.stderr
     assert lines[0].startswith(f"{node}: error:")
@@ -1118,13 +1118,13 @@ def test_bad_configuration_exits_2(
 
 
 def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(graph: Graph) -> None:
-    references = graph.inbox(MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS)
-    poses = graph.inbox(PoseStamped, common.FALCON_POSE, common.INPUT_QOS)
-    buttons = graph.inbox(Joy, common.FALCON_BUTTONS, common.INPUT_QOS)
-    diagnostics = graph.inbox(DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS)
+    references = graph.inbox(MultiDOFJointTrajectory, interface.REFERENCE, ros.REFERENCE_QOS)
+    poses = graph.inbox(PoseStamped, interface.FALCON_POSE, ros.INPUT_QOS)
+    buttons = graph.inbox(Joy, interface.FALCON_BUTTONS, ros.INPUT_QOS)
+    diagnostics = graph.inbox(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    states = graph.inbox(DiagnosticStatus, common.FALCON_STATE, common.LATCHED_QOS)
+    states = graph.inbox(DiagnosticStatus, interface.FALCON_STATE, ros.LATCHED_QOS)
     node = graph.add(
         FalconJoystick(
             context=graph.ctx,
@@ -1142,7 +1142,7 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     assert graph.spin_until(lambda: node.done, timeout=20.0)
     graph.spin_for(0.5)  # what the last cycles published is still on its way
     assert len(poses) > 100 and len(buttons) > 100
-    assert all(m.header.frame_id == common.FALCON_FRAME for m in poses[:10])
+    assert all(m.header.frame_id == interface.FALCON_FRAME for m in poses[:10])
     assert all(len(b.buttons) == 4 for b in buttons[:10])
     p = np.array([vec3(m.points[0].transforms[0].translation) for m in references])
     v = np.array([vec3(m.points[0].velocities[0].linear) for m in references])
@@ -1197,7 +1197,7 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
 
 
 def test_falcon_joystick_without_firmware_file_for_a_real_device(graph: Graph, tmp_path) -> None:
-    with pytest.raises(common.NodeConfigError, match="firmware_file: .*no such file"):
+    with pytest.raises(ros.NodeConfigError, match="firmware_file: .*no such file"):
         FalconJoystick(
             context=graph.ctx,
             parameter_overrides=[

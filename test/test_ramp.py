@@ -1,13 +1,13 @@
-"""Soft start, ramp down and slew limits (microrobot_control.ramp)."""
+"""Soft start, ramp down and slew limits (microrobot_control.actuation.ramp)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from microrobot_control.coils import load_coils
+from microrobot_control.actuation.coils import load_coils
+from microrobot_control.actuation.ramp import ArmingLevel, RampError, limit_rate, slew_limit
 from microrobot_control.config import config_path
-from microrobot_control.ramp import ArmingLevel, RampError, limit_rate, slew_limit
 
 MS = 1_000_000
 

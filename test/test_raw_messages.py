@@ -13,8 +13,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from microrobot_control.nodes import common
-from microrobot_control.nodes.raw_messages import CdrTemplate, _type_name, serialize_exact
+from microrobot_control import interface, ros
+from microrobot_control.ros.raw_messages import CdrTemplate, _type_name, serialize_exact
 
 POSE = [f"pose.pose.position.{a}" for a in "xyz"] + [f"twist.twist.linear.{a}" for a in "xyz"]
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -22,8 +22,8 @@ STORE = get_typestore(Stores.ROS2_JAZZY)
 
 def odometry(stamp_ns: int, values) -> Odometry:
     msg = Odometry()
-    msg.header.stamp = common.ns_to_stamp(stamp_ns)
-    msg.header.frame_id = common.VESSEL_FRAME
+    msg.header.stamp = ros.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = interface.VESSEL_FRAME
     msg.child_frame_id = "microrobot"
     msg.pose.pose.orientation.w = 1.0
     p, v = msg.pose.pose.position, msg.twist.twist.linear
@@ -33,7 +33,7 @@ def odometry(stamp_ns: int, values) -> Odometry:
 
 def coil_state(stamp_ns: int, currents, names) -> JointState:
     state = JointState(name=list(names), effort=[float(c) for c in currents])
-    state.header.stamp = common.ns_to_stamp(stamp_ns)
+    state.header.stamp = ros.ns_to_stamp(stamp_ns)
     return state
 
 
@@ -94,9 +94,9 @@ def test_odometry_bytes_are_exact_cdr() -> None:
 
 def test_point_and_joint_state_bytes_are_exact_cdr() -> None:
     point = PointStamped()
-    point.header.frame_id = common.VESSEL_FRAME
+    point.header.frame_id = interface.VESSEL_FRAME
     template = CdrTemplate(point, ["point.x", "point.y", "point.z"])
-    point.header.stamp = common.ns_to_stamp(12_345)
+    point.header.stamp = ros.ns_to_stamp(12_345)
     point.point.x, point.point.y, point.point.z = 1e-3, -2e-3, 3.5e-3
     data = template.fill(12_345, (1e-3, -2e-3, 3.5e-3))
     readable_everywhere(data, point)
@@ -124,8 +124,8 @@ def test_reference_bytes_of_the_falcon_node_are_exact_cdr() -> None:
 
     def reference(stamp: int, values) -> MultiDOFJointTrajectory:
         msg = MultiDOFJointTrajectory()
-        msg.header.frame_id = common.VESSEL_FRAME
-        msg.header.stamp = common.ns_to_stamp(stamp)
+        msg.header.frame_id = interface.VESSEL_FRAME
+        msg.header.stamp = ros.ns_to_stamp(stamp)
         point = MultiDOFJointTrajectoryPoint()
         point.transforms = [Transform()]
         point.transforms[0].rotation.w = 1.0
@@ -182,7 +182,7 @@ def test_same_message_same_bytes_in_every_process() -> None:
 
     script = (
         "from sensor_msgs.msg import JointState\n"
-        "from microrobot_control.nodes.raw_messages import CdrTemplate\n"
+        "from microrobot_control.ros.raw_messages import CdrTemplate\n"
         "t = CdrTemplate(JointState(name=['a', 'bb', 'ccc'], effort=[0.0] * 3),"
         " [f'effort[{i}]' for i in range(3)])\n"
         "print(t.fill(3, [1.0, 2.0, 3.0]).hex())\n"

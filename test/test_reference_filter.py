@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.reference import derivative_consistency
-from microrobot_control.reference_filter import (
+from microrobot_control.teleop.reference_filter import (
     DEFAULT_BANDWIDTH,
     ReferenceFilter,
     bounds_from_force_limit,
@@ -14,6 +13,7 @@ from microrobot_control.reference_filter import (
     gain,
     step_response,
 )
+from microrobot_control.world.reference import derivative_consistency
 
 DT = 1e-3
 

@@ -18,8 +18,8 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from microrobot_control import bags, cli
 from microrobot_control.bags import BagError, RawBagWriter
 from microrobot_control.config import CONFIG_DIR
-from microrobot_control.report import FIGURES, analyze, coil_summary, with_wall_metrics
-from microrobot_control.vessel import load_phantom
+from microrobot_control.experiments.report import FIGURES, analyze, coil_summary, with_wall_metrics
+from microrobot_control.world.vessel import load_phantom
 
 DT = 1_000_000  # 1 kHz [ns]
 N = 2000  # steps: 2 s
@@ -313,7 +313,7 @@ def test_wall_metrics_of_a_session_in_a_tube(
 def test_coil_currents_energy_and_temperature(tmp_path: Path, capsys) -> None:
     from sensor_msgs.msg import JointState
 
-    from microrobot_control.coils import load_coils
+    from microrobot_control.actuation.coils import load_coils
 
     coils = load_coils(CONFIG_DIR / "ema_coils.yaml")
     path = make_session(tmp_path / "with_coils")

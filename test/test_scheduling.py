@@ -12,7 +12,7 @@ import pytest
 
 PROBE = """
 import os
-from microrobot_control.nodes.common import NodeConfigError, apply_scheduling
+from microrobot_control.ros import NodeConfigError, apply_scheduling
 try:
     said = apply_scheduling()
 except NodeConfigError as exc:

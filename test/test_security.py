@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from microrobot_control.nodes import common
+from microrobot_control import interface, ros
 from microrobot_control.nodes.bag_player import REPLAYED
-from microrobot_control.security import SECURITY_MARKER, security_check
+from microrobot_control.ros.security import SECURITY_MARKER, security_check
 
 REPO = Path(__file__).resolve().parents[1]
 POLICY = REPO / "config" / "sros2_policy.xml"
@@ -37,12 +37,12 @@ def policy() -> dict[str, dict[str, set[str]]]:
 
 
 def published_in_code(node: str) -> set[str]:
-    """The topics a node module creates publishers for (common.<TOPIC> constants)."""
+    """The topics a node module creates publishers for (interface.<TOPIC> constants)."""
     if node == "bag_player":
         return set(REPLAYED)
     source = (NODES / f"{node}.py").read_text()
-    names = re.findall(r"make_publisher\(\s*self,\s*[\w.]+,\s*common\.([A-Z_]+)", source)
-    return {getattr(common, n).lstrip("/") for n in names}
+    names = re.findall(r"make_publisher\(\s*self,\s*[\w.]+,\s*interface\.([A-Z_]+)", source)
+    return {getattr(interface, n).lstrip("/") for n in names}
 
 
 @pytest.mark.parametrize(
@@ -75,7 +75,7 @@ def test_security_check_says_one_line_when_the_middleware_cannot_honour_it(tmp_p
     plain.write_bytes(b"\x7fELF no plugins here")
     secure = tmp_path / "libfastdds.so.3"
     secure.write_bytes(b"\x7fELF ..." + SECURITY_MARKER + b"...")
-    import microrobot_control.security as security
+    import microrobot_control.ros.security as security
 
     assert security_check({}) == ("", True)
     monkeypatch.setattr(security, "fastdds_libraries", lambda: [plain])
@@ -107,6 +107,6 @@ def test_a_node_asked_to_enforce_security_here_exits_with_one_line():
         timeout=60,
     )
     lines = result.stderr.strip().splitlines()
-    assert result.returncode == common.EXIT_CONFIG, result.stderr
+    assert result.returncode == ros.EXIT_CONFIG, result.stderr
     assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
     assert lines[0].startswith("observer: error: ROS_SECURITY_ENABLE=true")

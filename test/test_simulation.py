@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from microrobot_control.controller import TrackingController
+from microrobot_control.control.controller import TrackingController
+from microrobot_control.control.observer import LuenbergerObserver
+from microrobot_control.experiments.simulation import default_reference, simulate
 from microrobot_control.model import error_model
-from microrobot_control.observer import LuenbergerObserver
-from microrobot_control.plant import MicrorobotPlant, ScenarioSignals
-from microrobot_control.simulation import default_reference, simulate
+from microrobot_control.world.plant import MicrorobotPlant, ScenarioSignals
 
 LOG_FIELDS = (
     "t",

@@ -7,8 +7,8 @@ import itertools
 
 import pytest
 
-from microrobot_control import stamps
-from microrobot_control.stamps import StampJoin, StepAnswers, StepKind
+from microrobot_control.live import stamps
+from microrobot_control.live.stamps import StampJoin, StepAnswers, StepKind
 
 
 def test_doctests() -> None:

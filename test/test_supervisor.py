@@ -1,4 +1,4 @@
-"""The supervisor's gates and latch (microrobot_control.supervisor), on stamps."""
+"""The supervisor's gates and latch (microrobot_control.live.supervisor), on stamps."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from microrobot_control.supervisor import Supervisor, SupervisorError, SupervisorLimits
+from microrobot_control.live.supervisor import Supervisor, SupervisorError, SupervisorLimits
 
 MS = 1_000_000  # ns
 NOISE = 5e-6

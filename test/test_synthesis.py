@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from microrobot_control.certificates import summarize, verify_gains
 from microrobot_control.config import AXES, load_robot
-from microrobot_control.design import synthesize
+from microrobot_control.control.certificates import summarize, verify_gains
+from microrobot_control.control.design import synthesize
+from microrobot_control.control.synthesis import SCALING, design_controller, design_observer
 from microrobot_control.errors import SynthesisError
 from microrobot_control.model import error_model, plant_model
-from microrobot_control.synthesis import SCALING, design_controller, design_observer
 
 
 def _failing(checks) -> list[str]:

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.falcon import EmulatedFalcon
-from microrobot_control.falcon.kinematics import WORKSPACE
-from microrobot_control.joystick import WorkspaceMapping
-from microrobot_control.reference import fitting_path
-from microrobot_control.synthetic_operator import SyntheticOperator
-from microrobot_control.vessel import VesselError
+from microrobot_control.teleop.falcon import EmulatedFalcon
+from microrobot_control.teleop.falcon.kinematics import WORKSPACE
+from microrobot_control.teleop.joystick import WorkspaceMapping
+from microrobot_control.teleop.synthetic_operator import SyntheticOperator
+from microrobot_control.world.reference import fitting_path
+from microrobot_control.world.vessel import VesselError
 
 ROBOT_RADIUS = 0.25e-3
 RATE = 1000.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.telemetry import LoopTelemetry
+from microrobot_control.live.telemetry import LoopTelemetry
 
 MS = 1_000_000
 

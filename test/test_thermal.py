@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.allocation import Allocator
-from microrobot_control.coils import CoilSystem, FieldCache, load_coils
+from microrobot_control.actuation.allocation import Allocator
+from microrobot_control.actuation.coils import CoilSystem, FieldCache, load_coils
+from microrobot_control.actuation.thermal import ThermalModel
 from microrobot_control.config import CONFIG_DIR
-from microrobot_control.thermal import ThermalModel
-from microrobot_control.vessel import load_phantom
+from microrobot_control.world.vessel import load_phantom
 
 
 @pytest.fixture(scope="module")

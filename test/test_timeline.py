@@ -13,7 +13,7 @@ from rclpy.serialization import serialize_message
 
 from microrobot_control import bags, cli
 from microrobot_control.bags import BagError, RawBagWriter
-from microrobot_control.timeline import format_timeline, session_timeline
+from microrobot_control.experiments.timeline import format_timeline, session_timeline
 
 MS = 1_000_000
 FRAME = 10 * MS  # a 100 Hz camera

@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from microrobot_control.kernels import gap_gain
-from microrobot_control.model import plant_model, zoh
-from microrobot_control.observer import (
+from microrobot_control.control.observer import (
     InputTimeline,
     LuenbergerObserver,
     TimedObserver,
     observer_poles,
 )
-from microrobot_control.simulation import simulate
-from microrobot_control.timing import Stall, TimingError, TimingModel
+from microrobot_control.experiments.simulation import simulate
+from microrobot_control.kernels import gap_gain
+from microrobot_control.model import plant_model, zoh
+from microrobot_control.world.timing import Stall, TimingError, TimingModel
 
 MS = 1_000_000  # ns
 
@@ -52,7 +52,7 @@ def test_drop_rate_is_the_long_run_share_lost_in_runs(burst):
 
 def test_a_long_run_is_the_same_stream_block_after_block():
     """The lock-step plant draws block by block; a fixed-length run is that stream cut."""
-    from microrobot_control.timing import BLOCK_FRAMES, FrameStream
+    from microrobot_control.world.timing import BLOCK_FRAMES, FrameStream
 
     model = TimingModel(jitter_s=1e-3, drop_rate=0.3, drop_burst=5, seed=2)
     whole = model.frames(3 * BLOCK_FRAMES + 17, 1000.0)
@@ -142,7 +142,9 @@ def test_single_period_gain_is_unstable_across_a_gap(default_gains):
     """The defect that was: predict across the gap, then correct with the one-period gain."""
     a, L, dt = default_gains.a, default_gains.L[0], 1e-3
     A, B, C = plant_model(a)
-    _, _, Ld = __import__("microrobot_control.observer", fromlist=["x"]).observer_matrices(a, L, dt)
+    _, _, Ld = __import__("microrobot_control.control.observer", fromlist=["x"]).observer_matrices(
+        a, L, dt
+    )
     radii = []
     for frames in (3, 4, 8):
         Ad, _ = zoh(A, B, frames * dt)
@@ -301,7 +303,7 @@ def test_coast_time_shorter_than_the_latency_is_refused(robot, scenario, default
 
 
 def test_verify_certifies_every_gap(default_gains):
-    from microrobot_control.certificates import gap_check, verify_gains
+    from microrobot_control.control.certificates import gap_check, verify_gains
 
     checks = [c for c in verify_gains(default_gains) if c.group == "gaps"]
     assert len(checks) == 3 and all(c.ok for c in checks), checks
@@ -311,8 +313,8 @@ def test_verify_certifies_every_gap(default_gains):
 
 def test_gap_certificate_fails_for_the_single_period_gain(default_gains):
     """The same search finds no common Lyapunov function for the maps of the old update."""
-    from microrobot_control.certificates import gap_certificate, gap_maps
-    from microrobot_control.observer import observer_matrices
+    from microrobot_control.control.certificates import gap_certificate, gap_maps
+    from microrobot_control.control.observer import observer_matrices
 
     a, L, dt = default_gains.a, default_gains.L[0], 1e-3
     A, B, C = plant_model(a)

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import yaml
 
-from microrobot_control.certificates import format_table, summarize, verify_gains
 from microrobot_control.config import AXES, parse_yaml
+from microrobot_control.control.certificates import format_table, summarize, verify_gains
+from microrobot_control.control.gains import read_gains, write_gains
 from microrobot_control.errors import ConfigError
-from microrobot_control.gains import read_gains, write_gains
 from microrobot_control.model import error_model
 
 CTL = "controller.ros__parameters"

@@ -13,7 +13,7 @@ import yaml
 
 from microrobot_control.config import CONFIG_DIR, Robot, Scenario
 from microrobot_control.errors import ConfigError
-from microrobot_control.vessel import Phantom, VesselError, load_phantom, parse_phantom
+from microrobot_control.world.vessel import Phantom, VesselError, load_phantom, parse_phantom
 
 PHANTOM = CONFIG_DIR / "vessel_phantom.yaml"
 MM = 1e-3

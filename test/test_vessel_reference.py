@@ -8,7 +8,7 @@ import pytest
 from microrobot_control.bags import read_reference
 from microrobot_control.cli import main
 from microrobot_control.config import CONFIG_DIR, load_robot
-from microrobot_control.reference import centerline_reference
+from microrobot_control.world.reference import centerline_reference
 
 REPO = CONFIG_DIR.parent
 

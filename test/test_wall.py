@@ -10,12 +10,12 @@ import pytest
 
 from microrobot_control.config import CONFIG_DIR, WallSettings, load_scenario
 from microrobot_control.errors import ConfigError
-from microrobot_control.metrics import wall_metrics
-from microrobot_control.plant import MicrorobotPlant
-from microrobot_control.reference import fitting_path, vessel_reference
-from microrobot_control.simulation import simulate
-from microrobot_control.vessel import parse_phantom
-from microrobot_control.wall import EPSILON_0, WallModel, surface_forces
+from microrobot_control.experiments.metrics import wall_metrics
+from microrobot_control.experiments.simulation import simulate
+from microrobot_control.world.plant import MicrorobotPlant
+from microrobot_control.world.reference import fitting_path, vessel_reference
+from microrobot_control.world.vessel import parse_phantom
+from microrobot_control.world.wall import EPSILON_0, WallModel, surface_forces
 
 MM = 1e-3
 PHANTOM = CONFIG_DIR / "vessel_phantom.yaml"

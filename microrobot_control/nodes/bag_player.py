@@ -6,7 +6,7 @@ lands on ``start_time``; the other fields go out as recorded (each message is de
 its stamp changed, and published).
 
 * ``mode: sim`` (default, lock-step): the player follows ``/clock`` (its own subscription,
-  reliable, :data:`common.CLOCK_QOS`; it does not use its node clock) and publishes every
+  reliable, :data:`ros.CLOCK_QOS`; it does not use its node clock) and publishes every
   sample whose re-stamped time is at most the latest clock + ``lookahead``, and on through the
   first reference sample beyond that, so the controller always has a sample at or after the
   step it is computing, however far apart the recorded samples are. ``lookahead`` must exceed
@@ -31,6 +31,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -38,16 +39,15 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Joy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from .. import bags
-from ..reference import DerivativeConsistency
-from . import common
+from .. import bags, interface, ros
+from ..world.reference import DerivativeConsistency
 
 #: Replayed topics (reference required, the others when the bag has them): contract name ->
 #: (message class, publisher QoS).
 REPLAYED: dict[str, tuple[Any, Any]] = {
-    common.REFERENCE: (MultiDOFJointTrajectory, common.REFERENCE_QOS),
-    common.FALCON_POSE: (PoseStamped, common.CHAIN_QOS),
-    common.FALCON_BUTTONS: (Joy, common.CHAIN_QOS),
+    interface.REFERENCE: (MultiDOFJointTrajectory, ros.REFERENCE_QOS),
+    interface.FALCON_POSE: (PoseStamped, ros.CHAIN_QOS),
+    interface.FALCON_BUTTONS: (Joy, ros.CHAIN_QOS),
 }
 
 
@@ -67,7 +67,7 @@ def load_samples(
     track = bags.read_reference(path)  # checks: present, type, finite, stamps increasing
     raw: dict[str, bags.RawTopic] = {}
     for name in REPLAYED:
-        msgtype = common.TOPIC_TYPES[name]
+        msgtype = interface.TOPIC_TYPES[name]
         topic = bags.read_raw(path, name, msgtype)
         if topic is not None and len(topic):
             raw[name] = topic
@@ -99,9 +99,9 @@ class BagPlayer(Node):
         super().__init__("bag_player", **kwargs)
         self.done = False
         self.exit_status = 0
-        bag = common.declare_str(self, "bag", "", "rosbag2 directory to replay")
-        self.mode = common.declare_str(self, "mode", "sim", "time base", choices=("sim", "wall"))
-        lookahead = common.declare_float(
+        bag = ros.declare_str(self, "bag", "", "rosbag2 directory to replay")
+        self.mode = ros.declare_str(self, "mode", "sim", "time base", choices=("sim", "wall"))
+        lookahead = ros.declare_float(
             self,
             "lookahead",
             0.05,
@@ -109,7 +109,7 @@ class BagPlayer(Node):
             low=0.0,
             high=3600.0,
         )
-        self.rate = common.declare_float(
+        self.rate = ros.declare_float(
             self,
             "rate",
             1.0,
@@ -117,7 +117,7 @@ class BagPlayer(Node):
             low=1e-6,
             high=1e6,
         )
-        start_time = common.declare_float(
+        start_time = ros.declare_float(
             self,
             "start_time",
             0.0,
@@ -125,7 +125,7 @@ class BagPlayer(Node):
             low=0.0,
             high=1e9,
         )
-        self.linger = common.declare_float(
+        self.linger = ros.declare_float(
             self,
             "linger",
             0.5,
@@ -133,7 +133,7 @@ class BagPlayer(Node):
             low=0.0,
             high=3600.0,
         )
-        self.min_subscribers = common.declare_int(
+        self.min_subscribers = ros.declare_int(
             self,
             "min_subscribers",
             0,
@@ -141,7 +141,7 @@ class BagPlayer(Node):
             low=0,
             high=1000,
         )
-        self.wait_for_plant = common.declare_bool(
+        self.wait_for_plant = ros.declare_bool(
             self,
             "wait_for_plant",
             False,
@@ -150,12 +150,12 @@ class BagPlayer(Node):
         )
         self.plant_seen = False
         if not bag:
-            raise common.NodeConfigError("parameter bag is required (-p bag:=DIRECTORY)")
+            raise ros.NodeConfigError("parameter bag is required (-p bag:=DIRECTORY)")
         self.lookahead_ns = round(lookahead * 1e9)
         try:
             self.samples, self.counts, consistency = load_samples(bag, round(start_time * 1e9))
         except bags.BagError as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
         self.bag = bag
         if consistency is not None and consistency.position > CONSISTENCY_WARNING:
             by = (
@@ -170,11 +170,11 @@ class BagPlayer(Node):
             )
 
         self.pubs = {
-            name: common.make_publisher(self, REPLAYED[name][0], name, REPLAYED[name][1])
+            name: ros.make_publisher(self, REPLAYED[name][0], name, REPLAYED[name][1])
             for name in self.counts
         }
-        self.diag_pub = common.make_publisher(
-            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        self.diag_pub = ros.make_publisher(
+            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
         )
         self.next = 0  # index of the next sample to publish
         self.reference_ns = -(2**63)  # re-stamped time of the last reference sample published
@@ -186,23 +186,23 @@ class BagPlayer(Node):
         self.wall_clock0_ns = 0  # the node clock at the wall-mode start [ns]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == "sim":
-            common.make_subscription(self, ClockMsg, common.CLOCK, self.on_clock, common.CLOCK_QOS)
+            ros.make_subscription(self, ClockMsg, interface.CLOCK, self.on_clock, ros.CLOCK_QOS)
         else:
             self.create_timer(0.001, self.wall_tick, clock=steady)
             if self.wait_for_plant:
                 from geometry_msgs.msg import PointStamped
 
-                common.make_subscription(
-                    self, PointStamped, common.MEASURED_POSITION, self.on_plant, common.LATEST_QOS
+                ros.make_subscription(
+                    self, PointStamped, interface.MEASURED_POSITION, self.on_plant, ros.LATEST_QOS
                 )
         self.create_timer(0.02, self.check_done, clock=steady)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         span = (self.samples[-1].t_ns - self.samples[0].t_ns) * 1e-9
         burst = sum(1 for x in self.samples if x.t_ns <= self.samples[0].t_ns + self.lookahead_ns)
-        if self.mode == "sim" and burst > common.REFERENCE_QOS.depth:
+        if self.mode == "sim" and burst > ros.REFERENCE_QOS.depth:
             self.get_logger().warning(
                 f"lookahead {lookahead:g} s covers {burst} samples, more than the reference "
-                f"QoS depth {common.REFERENCE_QOS.depth}: a slow subscriber may miss some"
+                f"QoS depth {ros.REFERENCE_QOS.depth}: a slow subscriber may miss some"
             )
         topics = ", ".join(f"{name} ({n})" for name, n in self.counts.items())
         self.get_logger().info(f"replaying {bag}: {topics}, {span:.3f} s, {self.mode} mode")
@@ -221,10 +221,10 @@ class BagPlayer(Node):
                 self.finished_at = time.monotonic()
 
     def on_clock(self, msg: ClockMsg) -> None:
-        stamp = common.stamp_to_ns(msg.clock)
+        stamp = ros.stamp_to_ns(msg.clock)
         self.clock_ns = stamp if self.clock_ns is None else max(self.clock_ns, stamp)
         if self.next == 0 and (
-            self.pubs[common.REFERENCE].get_subscription_count() < self.min_subscribers
+            self.pubs[interface.REFERENCE].get_subscription_count() < self.min_subscribers
         ):
             return  # hold the first samples until the subscribers matched (the plant retries)
         horizon = self.clock_ns + self.lookahead_ns
@@ -237,7 +237,7 @@ class BagPlayer(Node):
             if sample.t_ns > horizon and self.reference_ns >= horizon:
                 break
             self._publish(sample)
-            if sample.topic == common.REFERENCE:
+            if sample.topic == interface.REFERENCE:
                 self.reference_ns = sample.t_ns
             self.next += 1
         self._end_if_finished(self.clock_ns)
@@ -247,7 +247,7 @@ class BagPlayer(Node):
 
     def wall_tick(self) -> None:
         if self.wall_start_ns is None:
-            if self.pubs[common.REFERENCE].get_subscription_count() < self.min_subscribers:
+            if self.pubs[interface.REFERENCE].get_subscription_count() < self.min_subscribers:
                 return
             if self.wait_for_plant and not self.plant_seen:
                 return
@@ -292,14 +292,14 @@ class BagPlayer(Node):
         values.update({f"sent_{name}": n for name, n in self.sent.items()})
         if self.clock_ns is not None:
             values["clock_s"] = self.clock_ns * 1e-9
-        self.diag_pub.publish(common.diagnostics_message(self, common.OK, message, values))
+        self.diag_pub.publish(ros.diagnostics_message(self, ros.OK, message, values))
 
     def on_shutdown(self) -> None:
         self.publish_diagnostics()
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(BagPlayer, "bag_player", args)
+    return ros.run(BagPlayer, "bag_player", args)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,10 @@
 """Node ``bag_recorder``: records graph topics into a rosbag2 bag (MCAP), bytes untouched.
 
-Subscribes to each topic of ``topics`` (default: every topic of :data:`common.TOPIC_TYPES`)
+Subscribes to each topic of ``topics`` (default: every topic of :data:`interface.TOPIC_TYPES`)
 with ``raw=True`` and writes the CDR bytes as they arrived, so the bag holds exactly what was
-on the wire. QoS: ``reference`` :data:`common.REFERENCE_QOS`, ``/clock``
-:data:`common.CLOCK_QOS`, ``diagnostics`` :data:`common.DIAGNOSTICS_QOS`, the others
-:data:`common.CHAIN_QOS`, each with its history deepened to :data:`RECORD_DEPTH` so that a
+on the wire. QoS: ``reference`` :data:`ros.REFERENCE_QOS`, ``/clock``
+:data:`ros.CLOCK_QOS`, ``diagnostics`` :data:`ros.DIAGNOSTICS_QOS`, the others
+:data:`ros.CHAIN_QOS`, each with its history deepened to :data:`RECORD_DEPTH` so that a
 recorder that falls behind does not drop samples. A topic goes into the bag with its message
 definition and type hash and with the QoS profiles its publishers offered, as the graph tells
 them at its first message (reliability and durability; discovery does not carry history and
@@ -26,7 +26,7 @@ take it) the log time is ``time.time_ns()`` in the callback and ``log_time_is: r
 so.
 
 On SIGINT/SIGTERM the recorder first takes what its subscriptions already hold (until nothing
-new came for 0.3 s, 8 s at most: :func:`common.drain`), then closes the bag.
+new came for 0.3 s, 8 s at most: :func:`ros.drain`), then closes the bag.
 
 **Gate** (``gate_topic``, ``gate_after``): the recorder subscribes to ``gate_topic`` last, once
 each topic of ``gate_after`` has a matched publisher (or after ``gate_timeout`` of wall time,
@@ -38,7 +38,7 @@ matched the recorder a second and more into a run: the bag lacked the first step
 
 A chunk is closed at least every second (``RawBagWriter(flush_period_s=1)``): after a kill -9
 the file holds every chunk but the last, and ``microrobot bag-repair`` writes them into a
-closed bag (:mod:`microrobot_control.bag_repair`); at most the last second is lost.
+closed bag (:mod:`microrobot_control.bags.repair`); at most the last second is lost.
 
 The MCAP chunks are zstd-compressed (a recorded session shrinks about sevenfold, for some
 2 ms of CPU per MB; every MCAP reader, rosbag2's included, reads them). ``out`` must not
@@ -58,6 +58,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
 from rclpy.exceptions import ParameterException
@@ -73,21 +74,20 @@ from rosbags.interfaces import (
     QosTime,
 )
 
-from .. import bags
-from . import common
+from .. import bags, interface, ros
 
 QOS_BY_TOPIC: dict[str, QoSProfile] = {
-    common.REFERENCE: common.REFERENCE_QOS,
-    common.CLOCK: common.CLOCK_QOS,
-    common.DIAGNOSTICS: common.DIAGNOSTICS_QOS,
+    interface.REFERENCE: ros.REFERENCE_QOS,
+    interface.CLOCK: ros.CLOCK_QOS,
+    interface.DIAGNOSTICS: ros.DIAGNOSTICS_QOS,
 }
 
 #: Topics that only the graph's own (transient-local) publishers feed.
 GRAPH_ONLY_TOPICS = (
-    common.STATE_ESTIMATE,
-    common.GRADIENT_COMMAND,
-    common.APPLIED_GRADIENT,
-    common.GROUND_TRUTH,
+    interface.STATE_ESTIMATE,
+    interface.GRADIENT_COMMAND,
+    interface.APPLIED_GRADIENT,
+    interface.GROUND_TRUTH,
 )
 
 #: History depth of the recorder's subscriptions. The graph does not wait for the recorder,
@@ -97,7 +97,7 @@ RECORD_DEPTH = 10_000
 
 
 def recording_qos(name: str) -> QoSProfile:
-    """The topic's profile of :mod:`common`, history deepened.
+    """The topic's profile of :mod:`~microrobot_control.ros.qos`, history deepened.
 
     Topics only the graph's own nodes publish (``state_estimate``, ``gradient_command``,
     ``applied_gradient``, ``ground_truth``) are recorded transient local, like they are
@@ -105,7 +105,7 @@ def recording_qos(name: str) -> QoSProfile:
     (``measured_position``, ``reference``, ...) may come from a lab's own tools, which publish
     volatile: there the recorder subscribes volatile, compatible with every reliable publisher.
     """
-    base = QOS_BY_TOPIC.get(name, common.CHAIN_QOS)
+    base = QOS_BY_TOPIC.get(name, ros.CHAIN_QOS)
     own = name.lstrip("/") in GRAPH_ONLY_TOPICS
     return QoSProfile(
         history=base.history,
@@ -121,7 +121,7 @@ def message_class(msgtype: str) -> Any:
     try:
         return getattr(importlib.import_module(f"{package}.{kind}"), name)
     except (ImportError, AttributeError):
-        raise common.NodeConfigError(f"message type {msgtype} is not installed") from None
+        raise ros.NodeConfigError(f"message type {msgtype} is not installed") from None
 
 
 def _duration(d: Any) -> QosTime:
@@ -145,8 +145,8 @@ def to_bag_qos(profile: QoSProfile) -> Qos:
 
 
 def _contract_name(topic: str) -> str | None:
-    """The key of common.TOPIC_TYPES that ``topic`` names (with or without a leading /)."""
-    for name in common.TOPIC_TYPES:
+    """The key of interface.TOPIC_TYPES that ``topic`` names (with or without a leading /)."""
+    for name in interface.TOPIC_TYPES:
         if name.lstrip("/") == topic.lstrip("/"):
             return name
     return None
@@ -191,30 +191,30 @@ class BagRecorder(Node):
         self.exit_status = 0
         self.writer: bags.RawBagWriter | None = None
         try:
-            out = common.declare_str(self, "out", "", "bag directory to create (must not exist)")
+            out = ros.declare_str(self, "out", "", "bag directory to create (must not exist)")
             topics = self.declare_parameter(
                 "topics",
-                list(common.TOPIC_TYPES),
-                common.ParameterDescriptor(description="topics to record (names of the design)"),
+                list(interface.TOPIC_TYPES),
+                ParameterDescriptor(description="topics to record (names of the design)"),
             ).value
             gate_after = self.declare_parameter(
                 "gate_after",
                 Parameter.Type.STRING_ARRAY,
-                common.ParameterDescriptor(
+                ParameterDescriptor(
                     description="topics whose publishers must have matched before the gate "
                     "topic is subscribed"
                 ),
             ).value
         except ParameterException as exc:
-            raise common.NodeConfigError(str(exc)) from None
-        gate = common.declare_str(
+            raise ros.NodeConfigError(str(exc)) from None
+        gate = ros.declare_str(
             self,
             "gate_topic",
             "",
             "subscribe to this topic last, once every topic of gate_after has a matched "
             "publisher ('' = no gate)",
         )
-        self.gate_timeout = common.declare_float(
+        self.gate_timeout = ros.declare_float(
             self,
             "gate_timeout",
             30.0,
@@ -223,32 +223,30 @@ class BagRecorder(Node):
             high=3600.0,
         )
         if not out:
-            raise common.NodeConfigError("parameter out is required (-p out:=DIRECTORY)")
+            raise ros.NodeConfigError("parameter out is required (-p out:=DIRECTORY)")
         if Path(out).exists():
-            raise common.NodeConfigError(f"{out} exists already; not overwriting it")
+            raise ros.NodeConfigError(f"{out} exists already; not overwriting it")
         if (
             not isinstance(topics, list)
             or not topics
             or not all(isinstance(t, str) for t in topics)
         ):
-            raise common.NodeConfigError(f"parameter topics = {topics!r} must be a list of names")
+            raise ros.NodeConfigError(f"parameter topics = {topics!r} must be a list of names")
         names: list[str] = []
         for topic in topics:
             name = _contract_name(topic)
             if name is None:
-                known = ", ".join(common.TOPIC_TYPES)
-                raise common.NodeConfigError(f"topic {topic!r} is not one of: {known}")
+                known = ", ".join(interface.TOPIC_TYPES)
+                raise ros.NodeConfigError(f"topic {topic!r} is not one of: {known}")
             if name not in names:
                 names.append(name)
         gate_after = list(gate_after or [])
         for topic in [gate, *gate_after]:
             if topic and _contract_name(topic) not in names:
-                raise common.NodeConfigError(
-                    f"gate topic {topic!r} is not one of the recorded topics"
-                )
+                raise ros.NodeConfigError(f"gate topic {topic!r} is not one of the recorded topics")
         self.gate = _contract_name(gate) if gate else None
         self.gate_after = [_contract_name(t) for t in gate_after]
-        self.classes = {name: message_class(common.TOPIC_TYPES[name]) for name in names}
+        self.classes = {name: message_class(interface.TOPIC_TYPES[name]) for name in names}
         self.with_info = os.environ.get("MICROROBOT_EXECUTOR", "lean") != "events"
         try:
             self.writer = bags.RawBagWriter(
@@ -262,7 +260,7 @@ class BagRecorder(Node):
                 },
             )
         except bags.BagError as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
         self.out = out
         self.started = time.monotonic()
         self.lag = RecorderLag()
@@ -287,7 +285,7 @@ class BagRecorder(Node):
             callback = functools.partial(self.on_message, name)
         else:
             callback = functools.partial(self.on_message_no_info, name)
-        sub = common.make_subscription(self, self.classes[name], name, callback, qos, raw=True)
+        sub = ros.make_subscription(self, self.classes[name], name, callback, qos, raw=True)
         self.subs[name] = sub
         self.resolved[name] = sub.topic_name
         self.counts[sub.topic_name] = 0
@@ -310,7 +308,7 @@ class BagRecorder(Node):
     # -- recording ---------------------------------------------------------------------------
     @property
     def received(self) -> int:
-        """Messages written so far (what :func:`common.drain` watches)."""
+        """Messages written so far (what :func:`ros.drain` watches)."""
         return sum(self.counts.values())
 
     def on_message(self, name: str, data: bytes, info: dict[str, Any] | None) -> None:
@@ -347,8 +345,8 @@ class BagRecorder(Node):
                 to_bag_qos(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)
             ]
         if not profiles:
-            profiles = [to_bag_qos(QOS_BY_TOPIC.get(name, common.CHAIN_QOS))]
-        self.writer.add_topic(topic, common.TOPIC_TYPES[name], offered_qos=profiles)
+            profiles = [to_bag_qos(QOS_BY_TOPIC.get(name, ros.CHAIN_QOS))]
+        self.writer.add_topic(topic, interface.TOPIC_TYPES[name], offered_qos=profiles)
 
     # -- end -----------------------------------------------------------------------------------
     def close(self) -> None:
@@ -381,7 +379,7 @@ class BagRecorder(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(BagRecorder, "bag_recorder", args)
+    return ros.run(BagRecorder, "bag_recorder", args)
 
 
 if __name__ == "__main__":

@@ -16,27 +16,27 @@ from __future__ import annotations
 import os
 import sys
 
-from . import common
+from .. import interface, ros
+from ..ros.intra import IntraProcessBus
 from .coil_driver import CoilDriver
 from .controller import ControllerNode
-from .intra import IntraProcessBus
 from .observer import ObserverNode
 
 #: What the three composed nodes send each other.
-LOCAL_TOPICS = (common.STATE_ESTIMATE, common.GRADIENT_COMMAND, common.APPLIED_GRADIENT)
+LOCAL_TOPICS = (interface.STATE_ESTIMATE, interface.GRADIENT_COMMAND, interface.APPLIED_GRADIENT)
 #: Published for the recorder and other observers once the step's gradient is out.
-DEFERRED_TOPICS = (common.STATE_ESTIMATE, common.GRADIENT_COMMAND)
+DEFERRED_TOPICS = (interface.STATE_ESTIMATE, interface.GRADIENT_COMMAND)
 
 
 def _build() -> list:
     if os.environ.get("MICROROBOT_INTRA_PROCESS", "1") == "0":
         return [ObserverNode(), ControllerNode(), CoilDriver()]
     bus = IntraProcessBus(LOCAL_TOPICS, deferred_topics=DEFERRED_TOPICS)
-    return common.compose(bus, ObserverNode, ControllerNode, CoilDriver)
+    return ros.compose(bus, ObserverNode, ControllerNode, CoilDriver)
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(_build, "chain", args)
+    return ros.run(_build, "chain", args)
 
 
 if __name__ == "__main__":

@@ -5,18 +5,18 @@ the coils really produce, stamped like the command), ``coil_currents`` (sensor_m
 one name per coil, effort = current [A]) and ``diagnostics``. The commanded gradient is first
 held to the force limit u_max = F_max / (V M), per axis (``clip``, as in the paper) or along its
 direction (``scale``). Then, with ``actuation: coils`` (default), the coil model allocates
-currents at the robot's measured position (:mod:`microrobot_control.allocation`: the bias field
-B0 and the gradient, within each coil's current limit, derated as it heats,
-:mod:`microrobot_control.thermal`), with the same policy where the coils cannot reach the
+currents at the robot's measured position (:mod:`microrobot_control.actuation.allocation`: the bias
+field B0 and the gradient, within each coil's current limit, derated as it heats,
+:mod:`microrobot_control.actuation.thermal`), with the same policy where the coils cannot reach the
 request; the applied gradient is the one those currents produce. ``actuation: gradient`` keeps
 the gradient-only stage (the paper's model).
 
 **Lock-step** (``use_sim_time``): every decision is made by stamps. The command of step k is
-joined with the measurement stamped k (:class:`~microrobot_control.stamps.StampJoin`), which
+joined with the measurement stamped k (:class:`~microrobot_control.live.stamps.StampJoin`), which
 says the plant really published that step and, with the coil model, where to allocate; a
 command waits for it, whatever order the two arrive in. Each step is worked out once: a step
 the plant publishes again is answered with the same gradient and currents, without allocating
-or heating the coils again (:class:`~microrobot_control.stamps.StepAnswers`). No decision
+or heating the coils again (:class:`~microrobot_control.live.stamps.StepAnswers`). No decision
 here reads the node's clock (only the diagnostics timer runs on it): it comes from a ``/clock``
 subscription, which under load lags (the "command from the future" check against it once
 zeroed one step's gradient of a loaded run).
@@ -59,19 +59,21 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from .. import interface, ros
+from ..actuation.ramp import ArmingLevel, limit_rate, slew_limit
 from ..config import config_path, load_robot
 from ..errors import MicrorobotError
-from ..ramp import ArmingLevel, limit_rate, slew_limit
-from ..stamps import StampJoin, StepAnswers, StepKind
-from ..supervisor import Fault
-from ..telemetry import LoopTelemetry
-from . import common
-from .raw_messages import CdrTemplate
+from ..live.fault_log import FaultLog
+from ..live.stamps import StampJoin, StepAnswers, StepKind
+from ..live.supervisor import Fault
+from ..live.telemetry import LoopTelemetry
+from ..ros.raw_messages import CdrTemplate
 
 
 def saturate(u: np.ndarray, u_max: float, policy: str) -> np.ndarray:
@@ -94,14 +96,14 @@ class CoilDriver(LifecycleNode):
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("coil_driver", **kwargs)
         self.exit_status = 0
-        robot_file = common.declare_str(
+        robot_file = ros.declare_str(
             self,
             "robot_file",
             "",
             "robot YAML whose force limit sets u_max when u_max is 0 "
             "('' = the bundled config/robot.yaml)",
         )
-        u_max = common.declare_float(
+        u_max = ros.declare_float(
             self,
             "u_max",
             0.0,
@@ -109,10 +111,10 @@ class CoilDriver(LifecycleNode):
             low=0.0,
             high=100.0,
         )
-        self.policy = common.declare_str(
+        self.policy = ros.declare_str(
             self, "saturation", "clip", "how the limit applies", choices=("clip", "scale")
         )
-        self.timeout = common.declare_float(
+        self.timeout = ros.declare_float(
             self,
             "command_timeout",
             0.02,
@@ -122,7 +124,7 @@ class CoilDriver(LifecycleNode):
             low=1e-4,
             high=1.0,
         )
-        self.max_latency = common.declare_float(
+        self.max_latency = ros.declare_float(
             self,
             "max_latency",
             0.0,
@@ -133,8 +135,8 @@ class CoilDriver(LifecycleNode):
             high=10.0,
         )
         # (lock-step: a command waits for the measurement of its step instead)
-        self.future_tolerance_ns = common.declare_future_tolerance(self)
-        self.actuation = common.declare_str(
+        self.future_tolerance_ns = ros.declare_future_tolerance(self)
+        self.actuation = ros.declare_str(
             self,
             "actuation",
             "coils",
@@ -142,16 +144,16 @@ class CoilDriver(LifecycleNode):
             "stage of the paper",
             choices=("coils", "gradient"),
         )
-        coils_file = common.declare_str(
+        coils_file = ros.declare_str(
             self, "coils_file", "", "coil set YAML ('' = config/ema_coils.yaml)"
         )
-        phantom_file = common.declare_str(
+        phantom_file = ros.declare_str(
             self,
             "phantom_file",
             "",
             "workspace of the field cache: this phantom's box ('' = config/vessel_phantom.yaml)",
         )
-        bias_field = common.declare_float(
+        bias_field = ros.declare_float(
             self,
             "bias_field",
             0.015,
@@ -159,7 +161,7 @@ class CoilDriver(LifecycleNode):
             low=0.0,
             high=1.0,
         )
-        sample_period = common.declare_float(
+        sample_period = ros.declare_float(
             self,
             "sample_period",
             0.001,
@@ -167,7 +169,7 @@ class CoilDriver(LifecycleNode):
             low=1e-5,
             high=1.0,
         )
-        ramp_time = common.declare_float(
+        ramp_time = ros.declare_float(
             self,
             "ramp_time",
             0.06,
@@ -177,21 +179,21 @@ class CoilDriver(LifecycleNode):
             low=0.0,
             high=60.0,
         )
-        self.silence_fault_ns = common.declare_duration_ns(
+        self.silence_fault_ns = ros.declare_duration_ns(
             self,
             "silence_fault_time",
             0.25,
             "wall time: no gradient command for this long while armed latches a fault [s]",
             low=1e-3,
         )
-        self.refusal_fault_ns = common.declare_duration_ns(
+        self.refusal_fault_ns = ros.declare_duration_ns(
             self,
             "refusal_fault_time",
             0.25,
             "commands refused in a row for this long latch a fault [s]",
             low=1e-3,
         )
-        self.gradient_slew_rate = common.declare_float(
+        self.gradient_slew_rate = ros.declare_float(
             self,
             "gradient_slew_rate",
             0.0,
@@ -204,14 +206,14 @@ class CoilDriver(LifecycleNode):
         try:
             robot_u_max = load_robot(robot_path).u_max
         except MicrorobotError as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
         if u_max > robot_u_max * (1.0 + 1e-9):
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 f"parameter u_max = {u_max:g} T/m exceeds the robot's force limit "
                 f"F_max / (V M) = {robot_u_max:.5g} T/m ({robot_path})"
             )
         if self.max_latency and self.timeout > self.max_latency + SLOWEST_FRAME_S + 1e-12:
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 f"parameter command_timeout = {self.timeout:g} s exceeds max_latency "
                 f"{self.max_latency:g} s (the certified delay) plus the slowest frame period "
                 f"supported, {SLOWEST_FRAME_S:g} s: {self.max_latency + SLOWEST_FRAME_S:g} s"
@@ -237,33 +239,33 @@ class CoilDriver(LifecycleNode):
         self.refusing_since: int | None = None
         self.last_actuated: int | None = None  # time [ns] of the last actuation (slew limits)
         self.gradient = np.zeros(3)
-        self.pub = common.make_publisher(
-            self, Vector3Stamped, common.APPLIED_GRADIENT, common.CHAIN_QOS
+        self.pub = ros.make_publisher(
+            self, Vector3Stamped, interface.APPLIED_GRADIENT, ros.CHAIN_QOS
         )
-        self.diag_pub = common.make_publisher(
-            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        self.diag_pub = ros.make_publisher(
+            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
         )
-        common.make_subscription(
+        ros.make_subscription(
             self,
             Vector3Stamped,
-            common.GRADIENT_COMMAND,
+            interface.GRADIENT_COMMAND,
             self.on_command,
-            common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
+            ros.CHAIN_QOS if self.lockstep else ros.LATEST_QOS,
         )
         if self.allocator is not None:
             # Volatile: a hardware bridge matched late must not get a second of old
             # setpoints (transient local replayed up to 1000 of them).
-            self.currents_pub = common.make_publisher(
-                self, JointState, common.COIL_CURRENTS, common.ACTUATION_QOS
+            self.currents_pub = ros.make_publisher(
+                self, JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS
             )
         if self.allocator is not None or self.lockstep:
             # Lock-step needs the measurement of every step, with or without the coil model.
-            common.make_subscription(
+            ros.make_subscription(
                 self,
                 PointStamped,
-                common.MEASURED_POSITION,
+                interface.MEASURED_POSITION,
                 self.on_measurement,
-                common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
+                ros.CHAIN_QOS if self.lockstep else ros.LATEST_QOS,
             )
         self.count = {
             "applied": 0,
@@ -283,7 +285,7 @@ class CoilDriver(LifecycleNode):
             self.count["coil_limited"] = 0
         self.fault = ""
         self.foreign = ""
-        self.fault_log = common.FaultLog(self.get_logger(), prefix="zero gradient: ")
+        self.fault_log = FaultLog(self.get_logger(), prefix="zero gradient: ")
         self.last_stamp: int | None = None
         self.last_command_wall: int | None = None
         self.silent_since: int | None = None
@@ -305,10 +307,10 @@ class CoilDriver(LifecycleNode):
         )
 
     def _load_coils(self, coils_file, phantom_file, bias_field, sample_period) -> None:
-        from ..allocation import Allocator
-        from ..coils import FieldCache, load_coils
-        from ..thermal import ThermalModel
-        from ..vessel import load_phantom
+        from ..actuation.allocation import Allocator
+        from ..actuation.coils import FieldCache, load_coils
+        from ..actuation.thermal import ThermalModel
+        from ..world.vessel import load_phantom
 
         try:
             self.coils = load_coils(coils_file or config_path("ema_coils.yaml"))
@@ -322,7 +324,7 @@ class CoilDriver(LifecycleNode):
                 [f"effort[{i}]" for i in range(len(self.coils))],
             )
         except (MicrorobotError, ValueError) as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
         self.zero_currents = np.zeros(len(self.coils))
         self.currents = self.zero_currents
         self.slew = {
@@ -398,7 +400,7 @@ class CoilDriver(LifecycleNode):
         return ""
 
     def command_topic(self) -> str:
-        return self.resolve_topic_name(common.GRADIENT_COMMAND)
+        return self.resolve_topic_name(interface.GRADIENT_COMMAND)
 
     @staticmethod
     def _gid_text(gid) -> str:
@@ -452,8 +454,8 @@ class CoilDriver(LifecycleNode):
         elif len(gids) > 1:
             self.foreign_command(self.ramp_origin())
         foreign = []
-        for topic, mine in ((common.APPLIED_GRADIENT, 1), (common.COIL_CURRENTS, 1)):
-            if topic == common.COIL_CURRENTS and self.allocator is None:
+        for topic, mine in ((interface.APPLIED_GRADIENT, 1), (interface.COIL_CURRENTS, 1)):
+            if topic == interface.COIL_CURRENTS and self.allocator is None:
                 continue
             n = self.count_publishers(topic)
             if n > mine:
@@ -479,11 +481,11 @@ class CoilDriver(LifecycleNode):
 
     # -- inputs ----------------------------------------------------------------------------------
     def on_command(self, msg: Vector3Stamped) -> None:
-        stamp = common.stamp_to_ns(msg.header.stamp)
+        stamp = ros.stamp_to_ns(msg.header.stamp)
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         # Exclusive actuation: rclpy gives no publisher GID per message, so a second publisher
         # anywhere on the topic is a fault, checked before the command is used.
-        if self.active and self.count_publishers(common.GRADIENT_COMMAND) > 1:
+        if self.active and self.count_publishers(interface.GRADIENT_COMMAND) > 1:
             self.foreign_command(stamp if self.lockstep else self.now_ns())
         if self.lockstep:
             self.on_step_input("command", stamp, u)
@@ -521,12 +523,12 @@ class CoilDriver(LifecycleNode):
     def on_measurement(self, msg: PointStamped) -> None:
         p = np.array([msg.point.x, msg.point.y, msg.point.z])
         if not self.lockstep:
-            stamp = common.stamp_to_ns(msg.header.stamp)
+            stamp = ros.stamp_to_ns(msg.header.stamp)
             ahead = stamp - self.now_ns() > self.future_tolerance_ns
             if np.isfinite(p).all() and not ahead and stamp >= self.position_stamp:
                 self.position, self.position_stamp = p, stamp
             return
-        self.on_step_input("position", common.stamp_to_ns(msg.header.stamp), p)
+        self.on_step_input("position", ros.stamp_to_ns(msg.header.stamp), p)
 
     # -- lock-step -------------------------------------------------------------------------------
     def on_step_input(self, name: str, stamp: int, value: np.ndarray) -> None:
@@ -664,7 +666,7 @@ class CoilDriver(LifecycleNode):
 
         The gradient goes first: the plant waits for it, the currents are a record. In
         lock-step the step's answer is kept, for a repeat of the step."""
-        self.pub.publish(common.vector3_stamped(stamp, u))
+        self.pub.publish(ros.vector3_stamped(stamp, u))
         self.gradient = np.asarray(u, dtype=float)
         if self.allocator is not None:
             self.currents = self.zero_currents if currents is None else currents
@@ -678,7 +680,7 @@ class CoilDriver(LifecycleNode):
 
     def publish_answer(self, stamp: int, u: np.ndarray, currents: np.ndarray | None) -> None:
         """Lock-step: a repeated step's answer, sent again as it was."""
-        self.pub.publish(common.vector3_stamped(stamp, u))
+        self.pub.publish(ros.vector3_stamped(stamp, u))
         if currents is not None:
             self.currents_pub.publish(self.currents_cdr.fill(stamp, currents.tolist()))
 
@@ -697,15 +699,15 @@ class CoilDriver(LifecycleNode):
         # ERROR latched or refusing; WARN saturating (in the last period), inactive or ramping.
         saturating = self.count["saturated"] > getattr(self, "_saturated_reported", 0)
         self._saturated_reported = self.count["saturated"]
-        level = common.ERROR if self.fault or self.foreign else common.OK
+        level = ros.ERROR if self.fault or self.foreign else ros.OK
         message = "; ".join(m for m in (self.fault, self.foreign) if m)
         if not message:
             if not self.active:
-                level, message = common.WARN, "inactive: not armed, no current"
+                level, message = ros.WARN, "inactive: not armed, no current"
             elif not self.level.settled:
-                level, message = common.WARN, f"ramping up ({self.level.level:.2f})"
+                level, message = ros.WARN, f"ramping up ({self.level.level:.2f})"
             elif saturating:
-                level, message = common.WARN, "saturating"
+                level, message = ros.WARN, "saturating"
             else:
                 message = "applying"
         if self.lockstep:
@@ -722,7 +724,7 @@ class CoilDriver(LifecycleNode):
         if self.thermal is not None:
             status = self.thermal.status()
             if status != "ok" and not self.fault:
-                level = common.ERROR if status == "error" else common.WARN
+                level = ros.ERROR if status == "error" else ros.WARN
                 message = self.thermal.message()
             values.update(
                 actuation=self.actuation,
@@ -730,11 +732,11 @@ class CoilDriver(LifecycleNode):
                 energy_J=round(self.thermal.total_energy, 6),
                 max_current_A=round(float(np.max(np.abs(self.currents))), 4),
             )
-        self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
+        self.diag_pub.publish(ros.diagnostics_message(self, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(CoilDriver, "coil_driver", args)
+    return ros.run(CoilDriver, "coil_driver", args)
 
 
 if __name__ == "__main__":

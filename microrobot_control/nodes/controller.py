@@ -21,7 +21,7 @@ estimate is predicted from its stamp to the instant the command acts (now plus
 ``actuation_latency``) through the commands this node sent, and the reference is taken there:
 the latency measured on the stamps is compensated.
 
-**Supervision** (:class:`~microrobot_control.supervisor.Supervisor`, in both modes, by the
+**Supervision** (:class:`~microrobot_control.live.supervisor.Supervisor`, in both modes, by the
 stamps): every measurement passes the plausibility gate, the frozen-camera check and, with
 ``phantom_file``, the lumen check; a frame stamped in the future is dropped (wall time). Every
 command is preceded by the estimate bound, the runaway check and (wall time) the latency check.
@@ -46,22 +46,24 @@ import sys
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from .. import interface, ros
 from ..bags import parse_reference
-from ..certificates import controller_checks
 from ..config import AXES
-from ..controller import TrackingController
+from ..control.certificates import controller_checks
+from ..control.controller import TrackingController
+from ..control.gains import controller_section
+from ..control.observer import InputTimeline
 from ..errors import MicrorobotError
-from ..gains import controller_section
-from ..observer import InputTimeline
-from ..supervisor import Supervisor, SupervisorError, SupervisorLimits
-from ..telemetry import LoopTelemetry
-from . import common
+from ..live.fault_log import FaultLog
+from ..live.supervisor import Supervisor, SupervisorError, SupervisorLimits
+from ..live.telemetry import LoopTelemetry
 
 
 class ReferenceBuffer:
@@ -122,19 +124,19 @@ class ControllerNode(Node):
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("controller", **kwargs)
         self.exit_status = 0
-        scenario_file = common.declare_str(
+        scenario_file = ros.declare_str(
             self,
             "scenario_file",
             "",
             "scenario YAML for the known gravity ('' = the bundled config/scenario_paper.yaml)",
         )
-        integrate_measurement = common.declare_bool(
+        integrate_measurement = ros.declare_bool(
             self,
             "integrate_measurement",
             True,
             "integrate the measured error y - p_d (true) or the estimated one (false)",
         )
-        self.input_timeout = common.declare_float(
+        self.input_timeout = ros.declare_float(
             self,
             "input_timeout",
             0.02,
@@ -142,7 +144,7 @@ class ControllerNode(Node):
             low=1e-4,
             high=10.0,
         )
-        self.reference_timeout = common.declare_float(
+        self.reference_timeout = ros.declare_float(
             self,
             "reference_timeout",
             0.1,
@@ -150,7 +152,7 @@ class ControllerNode(Node):
             low=1e-3,
             high=60.0,
         )
-        max_latency = common.declare_float(
+        max_latency = ros.declare_float(
             self,
             "max_latency",
             0.0,
@@ -159,14 +161,14 @@ class ControllerNode(Node):
             low=0.0,
             high=1.0,
         )
-        self.actuation_latency, coast_time, camera_rate = common.declare_frame_timing(
+        self.actuation_latency, coast_time, camera_rate = ros.declare_frame_timing(
             self,
             "from the estimate to the coils acting [s], to which the estimate is predicted: "
             "lock-step, from the measurement's stamp (the plant's timing model latency); wall "
             "time, from publishing the command",
         )
         supervision = {
-            name: common.declare_float(self, name, default, text, low=0.0, high=high)
+            name: ros.declare_float(self, name, default, text, low=0.0, high=high)
             for name, default, text, high in (
                 ("runaway_error", 5e-3, "supervisor: tracking error bound [m]", 1.0),
                 ("runaway_time", 0.2, "supervisor: beyond runaway_error this long: fault [s]", 60),
@@ -178,8 +180,8 @@ class ControllerNode(Node):
                 ("coil_driver_timeout", 0.1, "wall time: unanswered command: fault [s]", 10.0),
             )
         }
-        supervision["future_tolerance_ns"] = common.declare_future_tolerance(self)
-        frozen_frames = common.declare_int(
+        supervision["future_tolerance_ns"] = ros.declare_future_tolerance(self)
+        frozen_frames = ros.declare_int(
             self,
             "frozen_frames",
             5,
@@ -187,7 +189,7 @@ class ControllerNode(Node):
             low=0,
             high=1000,
         )
-        phantom_file = common.declare_str(
+        phantom_file = ros.declare_str(
             self,
             "phantom_file",
             "",
@@ -206,7 +208,7 @@ class ControllerNode(Node):
             ]
         keys += [("u_max", 0), ("a", 0), ("b", 0), ("feed_gravity", -1), ("formulation", -2)]
         keys += [("sample_period", 0), ("certified_delay", 0)]
-        gains, scenario = common.verified_gains(
+        gains, scenario = ros.verified_gains(
             self,
             "controller",
             keys,
@@ -218,13 +220,13 @@ class ControllerNode(Node):
             ),
             scenario_file,
         )
-        common.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
+        ros.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
         self.dt = gains.sample_period
         self.latency_ns = round(self.actuation_latency * 1e9)
         self.coast_ns = round(coast_time * 1e9)
         self.certified_delay = gains.certified_delay
         if max_latency > self.certified_delay + 1e-12:
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 f"parameter max_latency = {max_latency:g} s exceeds the delay the gains are "
                 f"certified for, {self.certified_delay:g} s"
             )
@@ -248,35 +250,35 @@ class ControllerNode(Node):
         )
         self.coil_driver_timeout_ns = round(supervision["coil_driver_timeout"] * 1e9)
 
-        self.pub = common.make_publisher(
-            self, Vector3Stamped, common.GRADIENT_COMMAND, common.CHAIN_QOS
+        self.pub = ros.make_publisher(
+            self, Vector3Stamped, interface.GRADIENT_COMMAND, ros.CHAIN_QOS
         )
-        self.diag_pub = common.make_publisher(
-            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        self.diag_pub = ros.make_publisher(
+            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
         )
-        common.make_subscription(
+        ros.make_subscription(
             self,
             Odometry,
-            common.STATE_ESTIMATE,
+            interface.STATE_ESTIMATE,
             self.on_estimate,
-            common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
+            ros.CHAIN_QOS if self.lockstep else ros.LATEST_QOS,
         )
-        common.make_subscription(
+        ros.make_subscription(
             self,
             PointStamped,
-            common.MEASURED_POSITION,
+            interface.MEASURED_POSITION,
             self.on_measurement,
-            common.INPUT_QOS if self.lockstep else common.LATEST_QOS,
+            ros.INPUT_QOS if self.lockstep else ros.LATEST_QOS,
         )
         # Raw bytes, parsed for the three vectors used: the reference comes at 1 kHz from the
         # Falcon, and rclpy's deserialisation of a MultiDOFJointTrajectory cost 80 us here
         # against 7.6 us for the parse (microbenchmark, 2026-12-17).
-        common.make_subscription(
+        ros.make_subscription(
             self,
             MultiDOFJointTrajectory,
-            common.REFERENCE,
+            interface.REFERENCE,
             self.on_reference,
-            common.REFERENCE_QOS if self.lockstep else common.REFERENCE_INPUT_QOS,
+            ros.REFERENCE_QOS if self.lockstep else ros.REFERENCE_INPUT_QOS,
             raw=True,
         )
         self.reference = ReferenceBuffer(keep_ns=int(1e9))
@@ -298,8 +300,8 @@ class ControllerNode(Node):
             "latency_p_max_ms": 0.0,
         }
         self.fault = ""
-        self.fault_log = common.FaultLog(self.get_logger(), prefix="zero gradient: ")
-        self.input_log = common.FaultLog(self.get_logger())
+        self.fault_log = FaultLog(self.get_logger(), prefix="zero gradient: ")
+        self.input_log = FaultLog(self.get_logger())
         self.hold: np.ndarray | None = None
         self.count.update(supervisor_dropped=0, faults=0, resets=0)
         # monotonic [ns]: the oldest command sent since the coil driver last answered
@@ -312,8 +314,8 @@ class ControllerNode(Node):
         self.driver_answered = False
         self.create_service(Trigger, "~/reset", self.on_reset)
         if not self.lockstep:
-            common.make_subscription(
-                self, Vector3Stamped, common.APPLIED_GRADIENT, self.on_applied, common.LATEST_QOS
+            ros.make_subscription(
+                self, Vector3Stamped, interface.APPLIED_GRADIENT, self.on_applied, ros.LATEST_QOS
             )
             self.create_timer(0.01, self.watch_coil_driver)
         self.create_timer(1.0, self.publish_diagnostics)
@@ -329,12 +331,12 @@ class ControllerNode(Node):
         gravity = float(np.max(np.abs(scenario.gravity)))
         lumen = workspace = None
         if phantom_file:
-            from ..vessel import load_phantom
+            from ..world.vessel import load_phantom
 
             try:
                 phantom = load_phantom(phantom_file)
             except MicrorobotError as exc:
-                raise common.NodeConfigError(str(exc)) from None
+                raise ros.NodeConfigError(str(exc)) from None
             lumen = phantom.signed_distance
             low, high = phantom.bounds()
             margin = opts["runaway_error"]
@@ -359,7 +361,7 @@ class ControllerNode(Node):
                 )
             )
         except SupervisorError as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
 
     def on_reset(self, request, response):
         cleared = self.supervisor.reset()
@@ -425,7 +427,7 @@ class ControllerNode(Node):
             self.process()
 
     def on_measurement(self, msg: PointStamped) -> None:
-        stamp = common.stamp_to_ns(msg.header.stamp)
+        stamp = ros.stamp_to_ns(msg.header.stamp)
         if self.lockstep and self.last_stamp is not None and stamp <= self.last_stamp:
             return
         # Wall time: kept even when its estimate came first and was answered. Measurement and
@@ -456,7 +458,7 @@ class ControllerNode(Node):
             self.command_latest(stamp)
 
     def on_estimate(self, msg: Odometry) -> None:
-        stamp = common.stamp_to_ns(msg.header.stamp)
+        stamp = ros.stamp_to_ns(msg.header.stamp)
         if self.last_stamp is not None and stamp <= self.last_stamp:
             if stamp == self.last_stamp and self.last_msg is not None:
                 self.count["duplicates"] += 1
@@ -626,7 +628,7 @@ class ControllerNode(Node):
             self.sent.record(now + round(self.actuation_latency * 1e9), np.zeros(3))
 
     def publish(self, stamp: int, u: np.ndarray) -> None:
-        msg = common.vector3_stamped(stamp, u)
+        msg = ros.vector3_stamped(stamp, u)
         self.pub.publish(msg)
         self.last_stamp = stamp
         self.last_msg = msg
@@ -638,21 +640,21 @@ class ControllerNode(Node):
         # WARN while saturating (in the last period), ERROR while refusing inputs.
         saturating = self.count["saturated"] > getattr(self, "_saturated_reported", 0)
         self._saturated_reported = self.count["saturated"]
-        level = common.ERROR if self.fault else (common.WARN if saturating else common.OK)
+        level = ros.ERROR if self.fault else (ros.WARN if saturating else ros.OK)
         message = self.fault or ("saturating" if saturating else "tracking")
         if not self.fault and not self.lockstep and not self.driver_answered:
-            level, message = common.WARN, "waiting for the coil driver's first answer"
+            level, message = ros.WARN, "waiting for the coil driver's first answer"
         latched = self.supervisor.latched
         if latched is not None:
-            level, message = common.ERROR, f"fault latched: {latched.message()}"
+            level, message = ros.ERROR, f"fault latched: {latched.message()}"
         values = dict(
             self.count, **self.supervisor.counts, fault=latched.message() if latched else ""
         )
-        self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
+        self.diag_pub.publish(ros.diagnostics_message(self, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(ControllerNode, "controller", args)
+    return ros.run(ControllerNode, "controller", args)
 
 
 if __name__ == "__main__":

@@ -1,31 +1,34 @@
 """Node ``falcon_joystick``: the operator's Novint Falcon as the source of the reference.
 
 Runs the Falcon's host loop at ``rate_hz`` (wall time; 1 kHz by default): one command packet
-out, one status packet in per cycle (:class:`microrobot_control.falcon.FalconDevice`). The grip
-position is mapped into the vessel (:class:`~microrobot_control.joystick.WorkspaceMapping`:
-scale, offset, clutch button to re-index, dead-band) and smoothed by the third-order reference
-filter (:class:`~microrobot_control.reference_filter.ReferenceFilter`), whose velocity and
+out, one status packet in per cycle (:class:`microrobot_control.teleop.falcon.FalconDevice`). The
+grip position is mapped into the vessel
+(:class:`~microrobot_control.teleop.joystick.WorkspaceMapping`: scale, offset, clutch button to
+re-index, dead-band) and smoothed by the third-order reference filter
+(:class:`~microrobot_control.teleop.reference_filter.ReferenceFilter`), whose velocity and
 acceleration bounds follow from the force limit. Publishes ``reference`` (p_d, p_d', p_d''),
-``falcon/pose`` (grip, frame ``falcon``), ``falcon/buttons`` and ``diagnostics`` (achieved
-rate, missed cycles, homing, device state, haptic force).
+``falcon/pose`` (grip, frame ``falcon``), ``falcon/buttons`` and ``diagnostics`` (achieved rate,
+missed cycles, homing, device state, haptic force).
 
 Time base: the loop's cycles lie on a grid of absolute deadlines (1 ms apart at 1 kHz,
-:class:`~microrobot_control.loop_clock.DeadlineGrid`); each sample is stamped with its
+:class:`~microrobot_control.live.loop_clock.DeadlineGrid`); each sample is stamped with its
 cycle's deadline, and the filter advances by the time since the last cycle that ran. A cycle
 the machine did not run (a stall) makes the next step longer, so p_d, p_d' and p_d'' always
 agree with the stamps they carry. The grid keeps the ROS clock's value at its origin and then
 advances on the steady clock, as the real-time plant does: over a long session the stamps can
 drift from the system clock by whatever NTP slews it meanwhile (parts per million).
 
-The force on the grip is the haptic guidance (:class:`~microrobot_control.haptics.HapticGuidance`:
-a spring toward the centerline as the desired point nears the wall, and a cue of the robot's
-tracking lag from ``state_estimate``) plus ``falcon/force_command`` from outside (clamped to
-``max_force``, ignored once older than ``force_timeout``). No force before the Falcon is homed.
+The force on the grip is the haptic guidance
+(:class:`~microrobot_control.teleop.haptics.HapticGuidance`: a spring toward the centerline as the
+desired point nears the wall, and a cue of the robot's tracking lag from ``state_estimate``) plus
+``falcon/force_command`` from outside (clamped to ``max_force``, ignored once older than
+``force_timeout``). No force before the Falcon is homed.
 
 ``device: emulated`` replaces the USB device by the byte-level emulator, whose grip is moved by
-the scripted synthetic operator (:class:`~microrobot_control.synthetic_operator.SyntheticOperator`)
-in wall time. ``device: falcon`` opens a real Falcon over pyftdi and uploads ``firmware_file``
-(the user's copy of Novint's firmware; never shipped here) if the firmware is not running.
+the scripted synthetic operator
+(:class:`~microrobot_control.teleop.synthetic_operator.SyntheticOperator`) in wall time. ``device:
+falcon`` opens a real Falcon over pyftdi and uploads ``firmware_file`` (the user's copy of Novint's
+firmware; never shipped here) if the firmware is not running.
 
 Loss of the device (unplugged, timeouts, USB errors): the reference is held and brought to rest
 smoothly by the filter, diagnostics report the fault, and the connection is retried every
@@ -49,23 +52,24 @@ import time
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PoseStamped, Transform, Twist, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
+from .. import interface, ros
 from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
-from ..falcon import EmulatedFalcon, FalconDevice, FalconError, HomingState
-from ..haptics import HapticGuidance, HapticSettings
-from ..joystick import BUTTON_MASK, CENTER_BUTTON, WorkspaceMapping
-from ..loop_clock import Cycle, DeadlineGrid
-from ..reference_filter import ReferenceFilter, bounds_from_force_limit
-from ..synthetic_operator import SyntheticOperator
-from ..vessel import load_phantom
-from . import common
-from .raw_messages import CdrTemplate
+from ..live.loop_clock import Cycle, DeadlineGrid
+from ..ros.raw_messages import CdrTemplate
+from ..teleop.falcon import EmulatedFalcon, FalconDevice, FalconError, HomingState
+from ..teleop.haptics import HapticGuidance, HapticSettings
+from ..teleop.joystick import BUTTON_MASK, CENTER_BUTTON, WorkspaceMapping
+from ..teleop.reference_filter import ReferenceFilter, bounds_from_force_limit
+from ..teleop.synthetic_operator import SyntheticOperator
+from ..world.vessel import load_phantom
 
 FALCON_BUTTONS = 4  # the grip's four buttons, bits 0-3 of the status packet
 #: p_d, p_d', p_d'' in the reference message (docs/design.md's contract), as the template fills them
@@ -82,20 +86,20 @@ class FalconJoystick(Node):
         super().__init__("falcon_joystick", **kwargs)
         self.exit_status = 0
         self.done = False
-        self.device_kind = common.declare_str(
+        self.device_kind = ros.declare_str(
             self, "device", "emulated", "the Falcon to use", choices=("falcon", "emulated")
         )
-        self.firmware_file = common.declare_str(
+        self.firmware_file = ros.declare_str(
             self,
             "firmware_file",
             "",
             "Novint firmware to upload when it is not running (the user's own copy; "
             "'' = expect it loaded)",
         )
-        self.usb_index = common.declare_int(
+        self.usb_index = ros.declare_int(
             self, "usb_index", 0, "which Falcon when several are plugged in", low=0, high=15
         )
-        self.rate_hz = common.declare_float(
+        self.rate_hz = ros.declare_float(
             self,
             "rate_hz",
             1000.0,
@@ -103,7 +107,7 @@ class FalconJoystick(Node):
             low=10.0,
             high=2000.0,
         )
-        self.duration = common.declare_float(
+        self.duration = ros.declare_float(
             self,
             "duration",
             0.0,
@@ -111,19 +115,19 @@ class FalconJoystick(Node):
             low=0.0,
             high=1e7,
         )
-        phantom_file = common.declare_str(
+        phantom_file = ros.declare_str(
             self, "phantom_file", "", "vessel phantom ('' = config/vessel_phantom.yaml)"
         )
-        robot_file = common.declare_str(
+        robot_file = ros.declare_str(
             self, "robot_file", "", "robot: radius and force limit ('' = config/robot.yaml)"
         )
-        scenario_file = common.declare_str(
+        scenario_file = ros.declare_str(
             self,
             "scenario_file",
             "",
             "scenario: start position and gravity ('' = config/scenario_paper.yaml)",
         )
-        scale = common.declare_float(
+        scale = ros.declare_float(
             self,
             "scale",
             0.0,
@@ -131,7 +135,7 @@ class FalconJoystick(Node):
             low=0.0,
             high=10.0,
         )
-        deadband = common.declare_float(
+        deadband = ros.declare_float(
             self,
             "deadband",
             0.0,
@@ -139,7 +143,7 @@ class FalconJoystick(Node):
             low=0.0,
             high=0.01,
         )
-        clutch_button = common.declare_int(
+        clutch_button = ros.declare_int(
             self,
             "clutch_button",
             CENTER_BUTTON,
@@ -147,7 +151,7 @@ class FalconJoystick(Node):
             low=0,
             high=15,
         )
-        bandwidth_hz = common.declare_float(
+        bandwidth_hz = ros.declare_float(
             self,
             "filter_bandwidth_hz",
             1.5,
@@ -156,7 +160,7 @@ class FalconJoystick(Node):
             low=0.05,
             high=50.0,
         )
-        v_max = common.declare_float(
+        v_max = ros.declare_float(
             self,
             "v_max",
             0.0,
@@ -164,7 +168,7 @@ class FalconJoystick(Node):
             low=0.0,
             high=1.0,
         )
-        a_max = common.declare_float(
+        a_max = ros.declare_float(
             self,
             "a_max",
             0.0,
@@ -172,10 +176,10 @@ class FalconJoystick(Node):
             low=0.0,
             high=100.0,
         )
-        self.haptics_on = common.declare_bool(
+        self.haptics_on = ros.declare_bool(
             self, "haptics", True, "haptic guidance (wall spring, lag cue) on the grip"
         )
-        margin = common.declare_float(
+        margin = ros.declare_float(
             self,
             "guidance_margin",
             100e-6,
@@ -183,7 +187,7 @@ class FalconJoystick(Node):
             low=0.0,
             high=0.01,
         )
-        stiffness = common.declare_float(
+        stiffness = ros.declare_float(
             self,
             "wall_stiffness",
             1000.0,
@@ -191,7 +195,7 @@ class FalconJoystick(Node):
             low=0.0,
             high=1e5,
         )
-        lag_gain = common.declare_float(
+        lag_gain = ros.declare_float(
             self,
             "lag_gain",
             1000.0,
@@ -199,10 +203,10 @@ class FalconJoystick(Node):
             low=0.0,
             high=1e6,
         )
-        self.max_force = common.declare_float(
+        self.max_force = ros.declare_float(
             self, "max_force", 2.0, "hard bound on the grip force [N]", low=0.0, high=9.0
         )
-        self.force_timeout = common.declare_float(
+        self.force_timeout = ros.declare_float(
             self,
             "force_timeout",
             0.05,
@@ -210,7 +214,7 @@ class FalconJoystick(Node):
             low=1e-3,
             high=10.0,
         )
-        self.estimate_timeout = common.declare_float(
+        self.estimate_timeout = ros.declare_float(
             self,
             "estimate_timeout",
             0.1,
@@ -218,7 +222,7 @@ class FalconJoystick(Node):
             low=1e-3,
             high=10.0,
         )
-        self.retry_period = common.declare_float(
+        self.retry_period = ros.declare_float(
             self,
             "retry_period",
             1.0,
@@ -226,7 +230,7 @@ class FalconJoystick(Node):
             low=0.05,
             high=60.0,
         )
-        self.engage_button = common.declare_int(
+        self.engage_button = ros.declare_int(
             self,
             "engage_button",
             0x01,
@@ -235,7 +239,7 @@ class FalconJoystick(Node):
             low=1,
             high=BUTTON_MASK,
         )
-        self.emulated_engage_after = common.declare_float(
+        self.emulated_engage_after = ros.declare_float(
             self,
             "emulated_engage_after",
             0.5,
@@ -244,19 +248,19 @@ class FalconJoystick(Node):
             low=0.0,
             high=60.0,
         )
-        self.index_on_start = common.declare_bool(
+        self.index_on_start = ros.declare_bool(
             self,
             "index_on_start",
             False,
             "re-index at the first homed sample so the grip maps to start_position",
         )
-        branch = common.declare_str(
+        branch = ros.declare_str(
             self, "operator_branch", "left_up_b", "emulated: the synthetic operator's target"
         )
-        operator_seed = common.declare_int(
+        operator_seed = ros.declare_int(
             self, "operator_seed", 0, "emulated: seed of the operator's tremor", low=0
         )
-        operator_duration = common.declare_float(
+        operator_duration = ros.declare_float(
             self,
             "operator_duration",
             60.0,
@@ -264,7 +268,7 @@ class FalconJoystick(Node):
             low=5.0,
             high=3600.0,
         )
-        tremor = common.declare_float(
+        tremor = ros.declare_float(
             self,
             "tremor_amplitude",
             1e-4,
@@ -272,7 +276,7 @@ class FalconJoystick(Node):
             low=0.0,
             high=0.005,
         )
-        self.grip_every = common.declare_int(
+        self.grip_every = ros.declare_int(
             self,
             "grip_publish_every",
             10,
@@ -281,7 +285,7 @@ class FalconJoystick(Node):
             low=1,
             high=1000,
         )
-        self.min_subscribers = common.declare_int(
+        self.min_subscribers = ros.declare_int(
             self,
             "min_subscribers",
             0,
@@ -289,13 +293,13 @@ class FalconJoystick(Node):
             low=0,
             high=100,
         )
-        self.wait_for_plant = common.declare_bool(
+        self.wait_for_plant = ros.declare_bool(
             self,
             "wait_for_plant",
             False,
             "start streaming once measured_position flows (the plant is stepping)",
         )
-        self.unplug_at = common.declare_float(
+        self.unplug_at = ros.declare_float(
             self,
             "emulated_unplug_at",
             0.0,
@@ -303,7 +307,7 @@ class FalconJoystick(Node):
             low=0.0,
             high=1e6,
         )
-        self.unplug_for = common.declare_float(
+        self.unplug_for = ros.declare_float(
             self,
             "emulated_unplug_for",
             1.0,
@@ -316,10 +320,10 @@ class FalconJoystick(Node):
             robot = load_robot(robot_file or config_path("robot.yaml"))
             scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
         except MicrorobotError as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
         if self.device_kind == "falcon" and self.firmware_file:
             if not Path(self.firmware_file).is_file():
-                raise common.NodeConfigError(
+                raise ros.NodeConfigError(
                     f"firmware_file: {self.firmware_file}: no such file (supply your own copy "
                     "of the Novint firmware)"
                 )
@@ -376,35 +380,33 @@ class FalconJoystick(Node):
                 else None
             )
         except (ValueError, MicrorobotError) as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
         self.start_position = np.asarray(scenario.position0, dtype=float)
         if self.operator is not None:
             self.hand = self.operator.sampled_hand(rate_hz=1000.0)
 
-        self.ref_pub = common.make_publisher(
-            self, MultiDOFJointTrajectory, common.REFERENCE, common.REFERENCE_QOS
+        self.ref_pub = ros.make_publisher(
+            self, MultiDOFJointTrajectory, interface.REFERENCE, ros.REFERENCE_QOS
         )
-        self.pose_pub = common.make_publisher(
-            self, PoseStamped, common.FALCON_POSE, common.INPUT_QOS
+        self.pose_pub = ros.make_publisher(self, PoseStamped, interface.FALCON_POSE, ros.INPUT_QOS)
+        self.buttons_pub = ros.make_publisher(self, Joy, interface.FALCON_BUTTONS, ros.INPUT_QOS)
+        self.diag_pub = ros.make_publisher(
+            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
         )
-        self.buttons_pub = common.make_publisher(self, Joy, common.FALCON_BUTTONS, common.INPUT_QOS)
-        self.diag_pub = common.make_publisher(
-            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        ros.make_subscription(
+            self, WrenchStamped, interface.FALCON_FORCE_COMMAND, self.on_force, ros.LATEST_QOS
         )
-        common.make_subscription(
-            self, WrenchStamped, common.FALCON_FORCE_COMMAND, self.on_force, common.LATEST_QOS
-        )
-        common.make_subscription(
-            self, Odometry, common.STATE_ESTIMATE, self.on_estimate, common.LATEST_QOS
+        ros.make_subscription(
+            self, Odometry, interface.STATE_ESTIMATE, self.on_estimate, ros.LATEST_QOS
         )
         self.plant_seen = False
         if self.wait_for_plant:
-            self.plant_sub = common.make_subscription(
+            self.plant_sub = ros.make_subscription(
                 self,
                 PointStamped,
-                common.MEASURED_POSITION,
+                interface.MEASURED_POSITION,
                 self.on_measurement,
-                common.LATEST_QOS,
+                ros.LATEST_QOS,
             )
         self.external_force: tuple[float, np.ndarray] | None = None
         self.robot_estimate: tuple[float, np.ndarray] | None = None
@@ -421,8 +423,8 @@ class FalconJoystick(Node):
         self.re_engaged_at: float | None = None
         self.last_buttons = 0
         self._ref_cdr: CdrTemplate | None = None
-        self.state_pub = common.make_publisher(
-            self, common.DiagnosticStatus, common.FALCON_STATE, common.LATCHED_QOS
+        self.state_pub = ros.make_publisher(
+            self, DiagnosticStatus, interface.FALCON_STATE, ros.LATCHED_QOS
         )
         self.published_state = ""
         self.count = {
@@ -442,7 +444,7 @@ class FalconJoystick(Node):
         # the subscriptions and the diagnostics timer.
         self.stop_loop = threading.Event()
         # At the end of a session, wait this long for every subscriber to have the reference
-        # (common.run): a recorder niced under load lagged 9 s behind, and the 2 s default
+        # (ros.run): a recorder niced under load lagged 9 s behind, and the 2 s default
         # lost the last 3 s of a 15 s session.
         self.flush_s = 10.0
         self.loop = threading.Thread(target=self.run_loop, name="falcon_loop", daemon=True)
@@ -547,7 +549,7 @@ class FalconJoystick(Node):
 
     # -- the loop --------------------------------------------------------------------------------
     def run_loop(self) -> None:
-        """Cycles on absolute deadlines (:class:`~microrobot_control.loop_clock.DeadlineGrid`):
+        """Cycles on absolute deadlines (:class:`~microrobot_control.live.loop_clock.DeadlineGrid`):
         each sample is stamped with its cycle's deadline and the filter advances by the time
         since the last cycle that ran, so a stall is one longer step, never a burst."""
         while not self.stop_loop.is_set() and not self.done:
@@ -680,7 +682,7 @@ class FalconJoystick(Node):
         # cost 87 us of the 1 ms cycle here (profiled, 2026-12-17), the filled bytes about 10.
         if self._ref_cdr is None:
             msg = MultiDOFJointTrajectory()
-            msg.header.frame_id = common.VESSEL_FRAME
+            msg.header.frame_id = interface.VESSEL_FRAME
             point = MultiDOFJointTrajectoryPoint()
             point.transforms = [Transform()]
             point.transforms[0].rotation.w = 1.0
@@ -707,8 +709,8 @@ class FalconJoystick(Node):
 
     def publish_grip(self, stamp: int, grip: np.ndarray, buttons: int) -> None:
         pose = PoseStamped()
-        pose.header.stamp = common.ns_to_stamp(stamp)
-        pose.header.frame_id = common.FALCON_FRAME
+        pose.header.stamp = ros.ns_to_stamp(stamp)
+        pose.header.frame_id = interface.FALCON_FRAME
         if np.all(np.isfinite(grip)):
             pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
                 float(x) for x in grip
@@ -749,16 +751,16 @@ class FalconJoystick(Node):
         if key == self.published_state and not force:
             return
         self.published_state = key
-        level = {"FAULT": common.ERROR, "PAUSED": common.WARN}.get(state, common.OK)
+        level = {"FAULT": ros.ERROR, "PAUSED": ros.WARN}.get(state, ros.OK)
         self.state_pub.publish(
-            common.DiagnosticStatus(
+            DiagnosticStatus(
                 level=bytes([level]) if isinstance(level, int) else level,
                 name=self.get_fully_qualified_name(),
                 message=state,
                 hardware_id="novint_falcon",
                 values=[
-                    common.KeyValue(key="is_homed", value=str(homed).lower()),
-                    common.KeyValue(key="is_busy", value=str(busy).lower()),
+                    KeyValue(key="is_homed", value=str(homed).lower()),
+                    KeyValue(key="is_busy", value=str(busy).lower()),
                 ],
             )
         )
@@ -781,22 +783,22 @@ class FalconJoystick(Node):
             filter_limited_steps=self.filter.limited_steps,
         )
         if not self.ready:
-            level, message = common.OK, "waiting for the graph"
+            level, message = ros.OK, "waiting for the graph"
         elif self.fault:
-            level, message = common.ERROR, f"device lost: {self.fault}"
+            level, message = ros.ERROR, f"device lost: {self.fault}"
         elif self.paused:
-            level, message = common.WARN, "paused: press the engage button to go on"
+            level, message = ros.WARN, "paused: press the engage button to go on"
         elif device is not None and device.homing is not HomingState.HOMED:
-            level, message = common.WARN, "homing: move the grip through its range"
+            level, message = ros.WARN, "homing: move the grip through its range"
         elif rate < 0.9 * self.rate_hz:
-            level, message = common.WARN, f"loop at {rate:.0f} Hz of {self.rate_hz:g}"
+            level, message = ros.WARN, f"loop at {rate:.0f} Hz of {self.rate_hz:g}"
         else:
-            level, message = common.OK, "streaming"
-        self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
+            level, message = ros.OK, "streaming"
+        self.diag_pub.publish(ros.diagnostics_message(self, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(FalconJoystick, "falcon_joystick", args)
+    return ros.run(FalconJoystick, "falcon_joystick", args)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ Subscribes ``measured_position`` and ``applied_gradient`` (what really acted); p
 and must pass the numpy verifier (Theorem 1) before anything is published.
 
 The estimate is computed on the measurement's stamp for whatever interval passed since the
-last one (:class:`~microrobot_control.observer.TimedObserver`): exact prediction through the
+last one (:class:`~microrobot_control.control.observer.TimedObserver`): exact prediction through the
 gradients as they acted, then the correction gain of that interval, stable for any gap; after
 more than ``max_gap`` without a measurement the position restarts at the measurement. On sim
 time (lock-step) the estimate for a measurement is computed once the applied gradient of the
@@ -25,17 +25,18 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from ..certificates import gap_check, observer_checks
+from .. import interface, ros
 from ..config import AXES
-from ..gains import observer_section
-from ..observer import TimedObserver
-from ..telemetry import LoopTelemetry
-from ..timing import DEFAULT_MAX_GAP
-from . import common
+from ..control.certificates import gap_check, observer_checks
+from ..control.gains import observer_section
+from ..control.observer import TimedObserver
+from ..live.telemetry import LoopTelemetry
+from ..world.timing import DEFAULT_MAX_GAP
 
 
 class ObserverNode(Node):
@@ -43,21 +44,21 @@ class ObserverNode(Node):
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("observer", **kwargs)
         self.exit_status = 0
-        scenario_file = common.declare_str(
+        scenario_file = ros.declare_str(
             self,
             "scenario_file",
             "",
             "scenario YAML for gravity and the initial estimate "
             "('' = the bundled config/scenario_paper.yaml)",
         )
-        self.from_first = common.declare_bool(
+        self.from_first = ros.declare_bool(
             self,
             "initialize_from_measurement",
             False,
             "start the estimate at the first measurement (zero velocity) instead of the "
             "scenario's observer initial state",
         )
-        self.timeout = common.declare_float(
+        self.timeout = ros.declare_float(
             self,
             "applied_gradient_timeout",
             0.02,
@@ -65,8 +66,8 @@ class ObserverNode(Node):
             low=1e-4,
             high=10.0,
         )
-        self.future_tolerance_ns = common.declare_future_tolerance(self)
-        max_gap = common.declare_float(
+        self.future_tolerance_ns = ros.declare_future_tolerance(self)
+        max_gap = ros.declare_float(
             self,
             "max_gap",
             DEFAULT_MAX_GAP,
@@ -75,14 +76,14 @@ class ObserverNode(Node):
             low=1e-4,
             high=1.0,
         )
-        latency, coast_time, camera_rate = common.declare_frame_timing(
+        latency, coast_time, camera_rate = ros.declare_frame_timing(
             self,
             "lock-step: an applied gradient acts from its measurement's stamp plus this [s] "
             "(the plant's timing model latency)",
         )
         keys = [(f"L_{a}", 2) for a in AXES] + [(f"mu_{a}", 0) for a in AXES]
         keys += [(f"Po_{a}", 4) for a in AXES] + [("a", 0), ("b", 0), ("sample_period", 0)]
-        gains, scenario = common.verified_gains(
+        gains, scenario = ros.verified_gains(
             self,
             "observer",
             keys,
@@ -101,11 +102,11 @@ class ObserverNode(Node):
             scenario_file,
         )
         self.dt_ns = round(gains.sample_period * 1e9)
-        common.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
+        ros.refuse_other_period(gains.sample_period, camera_rate or scenario.sample_rate)
         self.latency_ns = round(latency * 1e9)
         self.coast_ns = round(coast_time * 1e9)
         if max_gap < gains.sample_period:
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 f"parameter max_gap = {max_gap:g} s is shorter than the gains' sample period "
                 f"{gains.sample_period:g} s"
             )
@@ -124,23 +125,23 @@ class ObserverNode(Node):
             frame_period_s=gains.sample_period, wall_stamps=not self.lockstep
         )
 
-        self.pub = common.make_publisher(self, Odometry, common.STATE_ESTIMATE, common.CHAIN_QOS)
-        self.diag_pub = common.make_publisher(
-            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        self.pub = ros.make_publisher(self, Odometry, interface.STATE_ESTIMATE, ros.CHAIN_QOS)
+        self.diag_pub = ros.make_publisher(
+            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
         )
-        common.make_subscription(
+        ros.make_subscription(
             self,
             PointStamped,
-            common.MEASURED_POSITION,
+            interface.MEASURED_POSITION,
             self.on_measurement,
-            common.INPUT_QOS if self.lockstep else common.LATEST_QOS,
+            ros.INPUT_QOS if self.lockstep else ros.LATEST_QOS,
         )
-        common.make_subscription(
+        ros.make_subscription(
             self,
             Vector3Stamped,
-            common.APPLIED_GRADIENT,
+            interface.APPLIED_GRADIENT,
             self.on_applied,
-            common.CHAIN_QOS if self.lockstep else common.LATEST_QOS,
+            ros.CHAIN_QOS if self.lockstep else ros.LATEST_QOS,
         )
         self.pending: dict[int, np.ndarray] = {}
         self.applied: dict[int, np.ndarray] = {}
@@ -168,7 +169,7 @@ class ObserverNode(Node):
     # -- inputs ------------------------------------------------------------------------------
     def on_measurement(self, msg: PointStamped) -> None:
         y = np.array([msg.point.x, msg.point.y, msg.point.z])
-        stamp = common.stamp_to_ns(msg.header.stamp)
+        stamp = ros.stamp_to_ns(msg.header.stamp)
         if not np.isfinite(y).all():
             self.count["refused_measurements"] += 1
             return
@@ -200,13 +201,13 @@ class ObserverNode(Node):
         # rclpy gives no publisher per message: with a second publisher on the topic no
         # applied gradient can be trusted, and no estimate is published while it lasts (the
         # controller then has none and stops commanding; the coil driver ramps down).
-        if self.count_publishers(common.APPLIED_GRADIENT) > 1:
+        if self.count_publishers(interface.APPLIED_GRADIENT) > 1:
             self.count["foreign_applied"] += 1
             self.untrusted = True
             return
         self.untrusted = False
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
-        stamp = common.stamp_to_ns(msg.header.stamp)
+        stamp = ros.stamp_to_ns(msg.header.stamp)
         if not np.isfinite(u).all():
             self.count["refused_gradients"] += 1
             u = np.zeros(3)  # the coil driver never applies a non-finite gradient
@@ -251,8 +252,8 @@ class ObserverNode(Node):
         self.count["restarts"] = self.observer.restarts
         p, v = self.observer.position, self.observer.velocity
         msg = Odometry()
-        msg.header.stamp = common.ns_to_stamp(stamp)
-        msg.header.frame_id = common.VESSEL_FRAME
+        msg.header.stamp = ros.ns_to_stamp(stamp)
+        msg.header.frame_id = interface.VESSEL_FRAME
         msg.child_frame_id = "microrobot"
         msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = map(float, p)
         msg.pose.pose.orientation.w = 1.0
@@ -268,18 +269,18 @@ class ObserverNode(Node):
             + self.count["refused_gradients"]
             + self.count["future_measurements"]
         )
-        level = common.WARN if refused else common.OK
+        level = ros.WARN if refused else ros.OK
         message = (
             f"{refused} inputs refused (non-finite or from the future)" if refused else "estimating"
         )
         if self.untrusted:
-            level = common.ERROR
+            level = ros.ERROR
             message = "another publisher on applied_gradient: no estimate while it lasts"
-        self.diag_pub.publish(common.diagnostics_message(self, level, message, self.count))
+        self.diag_pub.publish(ros.diagnostics_message(self, level, message, self.count))
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(ObserverNode, "observer", args)
+    return ros.run(ObserverNode, "observer", args)
 
 
 if __name__ == "__main__":

@@ -4,19 +4,18 @@ Publishes ``measured_position`` (noisy, frame ``vessel``), ``ground_truth`` (nav
 and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
 
 * **lock-step** (``mode: lockstep``): the physics steps at the scenario's sample rate; the
-  camera's frames come from the timing model (:mod:`microrobot_control.timing`: ``camera_rate``,
-  ``latency``, ``jitter``, ``drop_rate``, ``drop_burst``, ``stalls``, seeded by
-  ``timing_seed``; by default a frame every step, no latency). At the exposure of a delivered
-  frame the measurement is published, stamped with it; the applied gradient answering it acts
-  from the frame's actuation instant (exposure plus latency and jitter) until the next one or
-  ``coast_time`` after the exposure (then zero: the coils' deadline), exactly as
-  ``microrobot simulate --coast hold`` models it. The plant advances freely up to the
-  actuation instant of the oldest unanswered frame and waits there. ``ground_truth`` goes out
-  every step, ``/clock`` every ``clock_period`` of simulated time (10 ms by default). A frame
-  that gets no answer within ``retry_period`` (wall time) is published again (the other nodes
-  answer a repeated stamp idempotently), with ``/clock`` at the current step, which also covers
-  the start-up, while discovery completes. This node is the clock: it runs on wall time itself
-  (``use_sim_time`` false).
+  camera's frames come from the timing model (:mod:`microrobot_control.world.timing`:
+  ``camera_rate``, ``latency``, ``jitter``, ``drop_rate``, ``drop_burst``, ``stalls``, seeded by
+  ``timing_seed``; by default a frame every step, no latency). At the exposure of a delivered frame
+  the measurement is published, stamped with it; the applied gradient answering it acts from the
+  frame's actuation instant (exposure plus latency and jitter) until the next one or ``coast_time``
+  after the exposure (then zero: the coils' deadline), exactly as ``microrobot simulate --coast
+  hold`` models it. The plant advances freely up to the actuation instant of the oldest unanswered
+  frame and waits there. ``ground_truth`` goes out every step, ``/clock`` every ``clock_period`` of
+  simulated time (10 ms by default). A frame that gets no answer within ``retry_period`` (wall time)
+  is published again (the other nodes answer a repeated stamp idempotently), with ``/clock`` at the
+  current step, which also covers the start-up, while discovery completes. This node is the clock:
+  it runs on wall time itself (``use_sim_time`` false).
 * **real time** (``mode: realtime``): a thread on absolute wall-clock deadlines advances the
   plant one period per step with the latest applied gradient (zero when it is older than
   ``gradient_timeout``); the camera exposes a frame every ``1 / camera_rate`` (a whole number
@@ -27,9 +26,9 @@ and, in lock-step, ``/clock``; subscribes ``applied_gradient``.
   model (latency, losses, stalls) is lock-step only: real time has the graph's own.
 
 With ``phantom_file`` the robot moves inside that vessel phantom: the wall contact and, if the
-scenario's ``wall`` settings enable them, the near-wall forces (:mod:`microrobot_control.wall`);
-the phantom is published once, latched, on ``vessel/markers`` for RViz, and diagnostics report
-the clearance and the wall contacts.
+scenario's ``wall`` settings enable them, the near-wall forces
+(:mod:`microrobot_control.world.wall`); the phantom is published once, latched, on
+``vessel/markers`` for RViz, and diagnostics report the clearance and the wall contacts.
 
 Diagnostics report steps, rate, and the wall-time latency from publishing a measurement to
 receiving the applied gradient that answers it.
@@ -46,23 +45,24 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import MarkerArray
 
+from .. import interface, ros
 from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
-from ..metrics import CONTACT_TOLERANCE_M
-from ..plant import ActuationTimeline, MicrorobotPlant, ScenarioSignals, TimelineFullError
-from ..telemetry import LoopTelemetry
-from ..timing import DEFAULT_COAST_TIME, FrameStream, TimingError, TimingModel, parse_stalls
-from ..vessel import load_phantom
-from ..wall import WallModel
-from . import common
-from .raw_messages import CdrTemplate
-from .vessel_markers import phantom_markers
+from ..experiments.metrics import CONTACT_TOLERANCE_M
+from ..live.telemetry import LoopTelemetry
+from ..ros.raw_messages import CdrTemplate
+from ..ros.vessel_markers import phantom_markers
+from ..world.plant import ActuationTimeline, MicrorobotPlant, ScenarioSignals, TimelineFullError
+from ..world.timing import DEFAULT_COAST_TIME, FrameStream, TimingError, TimingModel, parse_stalls
+from ..world.vessel import load_phantom
+from ..world.wall import WallModel
 
 #: Lock-step steps advanced in one go while no frame waits for its answer (a stall): a slice
 #: per 10 ms tick keeps the recorder's 1000-sample queues from overflowing.
@@ -80,19 +80,19 @@ class PlantSimulator(Node):
         super().__init__("plant_simulator", **kwargs)
         self.exit_status = 0
         self.done = False
-        robot_file = common.declare_str(
+        robot_file = ros.declare_str(
             self, "robot_file", "", "the simulated (true) robot ('' = config/robot.yaml)"
         )
-        scenario_file = common.declare_str(
+        scenario_file = ros.declare_str(
             self, "scenario_file", "", "scenario YAML ('' = config/scenario_paper.yaml)"
         )
-        self.mode = common.declare_str(
+        self.mode = ros.declare_str(
             self, "mode", "lockstep", "how the plant steps", choices=("lockstep", "realtime")
         )
-        seed = common.declare_int(
+        seed = ros.declare_int(
             self, "seed", -1, "seed of D and of the noise (-1: the scenario's)", low=-1
         )
-        self.duration = common.declare_float(
+        self.duration = ros.declare_float(
             self,
             "duration",
             0.0,
@@ -100,7 +100,7 @@ class PlantSimulator(Node):
             low=0.0,
             high=1e7,
         )
-        self.min_subscribers = common.declare_int(
+        self.min_subscribers = ros.declare_int(
             self,
             "min_subscribers",
             2,
@@ -108,7 +108,7 @@ class PlantSimulator(Node):
             low=0,
             high=100,
         )
-        self.start_delay = common.declare_float(
+        self.start_delay = ros.declare_float(
             self,
             "start_delay",
             0.5,
@@ -116,7 +116,7 @@ class PlantSimulator(Node):
             low=0.0,
             high=60.0,
         )
-        self.retry_period = common.declare_float(
+        self.retry_period = ros.declare_float(
             self,
             "retry_period",
             0.25,
@@ -124,7 +124,7 @@ class PlantSimulator(Node):
             low=0.001,
             high=60.0,
         )
-        clock_period = common.declare_float(
+        clock_period = ros.declare_float(
             self,
             "clock_period",
             0.01,
@@ -135,7 +135,7 @@ class PlantSimulator(Node):
             low=0.0,
             high=1.0,
         )
-        self.gradient_timeout = common.declare_float(
+        self.gradient_timeout = ros.declare_float(
             self,
             "gradient_timeout",
             0.02,
@@ -144,7 +144,7 @@ class PlantSimulator(Node):
             high=10.0,
         )
         timing_values = dict(
-            camera_rate=common.declare_float(
+            camera_rate=ros.declare_float(
                 self,
                 "camera_rate",
                 0.0,
@@ -153,10 +153,10 @@ class PlantSimulator(Node):
                 low=0.0,
                 high=1e6,
             ),
-            latency=common.declare_float(
+            latency=ros.declare_float(
                 self, "latency", 0.0, "lock-step: exposure to actuation [s]", low=0.0, high=1.0
             ),
-            jitter=common.declare_float(
+            jitter=ros.declare_float(
                 self,
                 "jitter",
                 0.0,
@@ -164,20 +164,20 @@ class PlantSimulator(Node):
                 low=0.0,
                 high=1.0,
             ),
-            drop_rate=common.declare_float(
+            drop_rate=ros.declare_float(
                 self, "drop_rate", 0.0, "lock-step: share of frames lost", low=0.0, high=0.999
             ),
-            drop_burst=common.declare_int(
+            drop_burst=ros.declare_int(
                 self, "drop_burst", 1, "lock-step: frames lost in a row", low=1, high=1_000_000
             ),
-            stalls=common.declare_str(
+            stalls=ros.declare_str(
                 self,
                 "stalls",
                 "",
                 "lock-step: 'T:S,T:S,...': no frame arrives for S seconds from T ('' = none)",
             ),
         )
-        self.coast_time = common.declare_float(
+        self.coast_time = ros.declare_float(
             self,
             "coast_time",
             DEFAULT_COAST_TIME,
@@ -185,16 +185,16 @@ class PlantSimulator(Node):
             low=1e-4,
             high=10.0,
         )
-        timing_seed = common.declare_int(
+        timing_seed = ros.declare_int(
             self, "timing_seed", -1, "seed of the jitter and losses (-1: the run's)", low=-1
         )
-        phantom_file = common.declare_str(
+        phantom_file = ros.declare_str(
             self,
             "phantom_file",
             "",
             "vessel phantom YAML the robot moves in ('' = free space, no wall)",
         )
-        self.latency_file = common.declare_str(
+        self.latency_file = ros.declare_str(
             self,
             "latency_file",
             "",
@@ -202,11 +202,11 @@ class PlantSimulator(Node):
             "on-time count into this JSON file at shutdown ('' = do not)",
         )
         if self.latency_file and not Path(self.latency_file).parent.is_dir():
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 f"latency_file {self.latency_file}: its folder does not exist"
             )
         if self.get_parameter("use_sim_time").value and self.mode == "lockstep":
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 "the lock-step plant is the clock: run it with use_sim_time false"
             )
         try:
@@ -214,7 +214,7 @@ class PlantSimulator(Node):
             self.scenario = load_scenario(scenario_file or config_path("scenario_paper.yaml"))
             self.phantom = load_phantom(phantom_file) if phantom_file else None
         except MicrorobotError as exc:
-            raise common.NodeConfigError(str(exc)) from None
+            raise ros.NodeConfigError(str(exc)) from None
         sc = self.scenario
         self.dt_ns = round(sc.dt * 1e9)
         run_seed = sc.seed if seed < 0 else seed
@@ -231,16 +231,16 @@ class PlantSimulator(Node):
             )
             self.frame_stream = FrameStream(self.timing, sc.sample_rate)
         except TimingError as exc:
-            raise common.NodeConfigError(f"timing model: {exc}") from None
+            raise ros.NodeConfigError(f"timing model: {exc}") from None
         frame_period = self.frame_stream.period_steps * sc.dt
         if self.mode == "realtime" and not self.timing.nominal:
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 "the timing model's latency, jitter, drop_rate and stalls are for lock-step: "
                 "real time has the graph's real timing (camera_rate is for both)"
             )
         self.frame_steps = self.frame_stream.period_steps
         if self.coast_time < frame_period + self.timing.latency_s + self.timing.jitter_s:
-            raise common.NodeConfigError(
+            raise ros.NodeConfigError(
                 f"parameter coast_time = {self.coast_time:g} s must exceed a frame period plus "
                 f"the latency and jitter ({frame_period + self.timing.latency_s:g} s + jitter)"
             )
@@ -259,7 +259,7 @@ class PlantSimulator(Node):
                 robot.a, robot.b, sc.dt, position0=sc.position0, velocity0=sc.velocity0, wall=wall
             )
         except ValueError as exc:  # the robot does not fit in the phantom where it starts
-            raise common.NodeConfigError(f"phantom_file: {exc}") from None
+            raise ros.NodeConfigError(f"phantom_file: {exc}") from None
         self.min_clearance = self.plant.clearance
         self.contacts = 0
         self.contact_steps = 0
@@ -269,48 +269,46 @@ class PlantSimulator(Node):
         self.k = 0
         self._load_block()
 
-        self.measure_pub = common.make_publisher(
-            self, PointStamped, common.MEASURED_POSITION, common.CHAIN_QOS
+        self.measure_pub = ros.make_publisher(
+            self, PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS
         )
-        self.truth_pub = common.make_publisher(
-            self, Odometry, common.GROUND_TRUTH, common.CHAIN_QOS
-        )
+        self.truth_pub = ros.make_publisher(self, Odometry, interface.GROUND_TRUTH, ros.CHAIN_QOS)
         # Both go out as filled CDR templates: a quarter of the cost of message objects.
         point = PointStamped()
-        point.header.frame_id = common.VESSEL_FRAME
+        point.header.frame_id = interface.VESSEL_FRAME
         self.measure_cdr = CdrTemplate(point, ["point.x", "point.y", "point.z"])
         truth = Odometry()
-        truth.header.frame_id = common.VESSEL_FRAME
+        truth.header.frame_id = interface.VESSEL_FRAME
         truth.child_frame_id = "microrobot"
         truth.pose.pose.orientation.w = 1.0
         self.truth_cdr = CdrTemplate(
             truth,
             [f"pose.pose.position.{a}" for a in "xyz"] + [f"twist.twist.linear.{a}" for a in "xyz"],
         )
-        self.diag_pub = common.make_publisher(
-            self, common.DiagnosticArray, common.DIAGNOSTICS, common.DIAGNOSTICS_QOS
+        self.diag_pub = ros.make_publisher(
+            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
         )
         self.clock_pub = (
-            common.make_publisher(self, Clock, common.CLOCK, common.CLOCK_QOS)
+            ros.make_publisher(self, Clock, interface.CLOCK, ros.CLOCK_QOS)
             if self.mode == "lockstep"
             else None
         )
         if self.phantom is not None:
-            self.markers_pub = common.make_publisher(
-                self, MarkerArray, common.VESSEL_MARKERS, common.MARKERS_QOS
+            self.markers_pub = ros.make_publisher(
+                self, MarkerArray, interface.VESSEL_MARKERS, ros.MARKERS_QOS
             )
             self.markers_pub.publish(
                 phantom_markers(
-                    self.phantom, stamp=common.ns_to_stamp(0), frame_id=common.VESSEL_FRAME
+                    self.phantom, stamp=ros.ns_to_stamp(0), frame_id=interface.VESSEL_FRAME
                 )
             )
         self.telemetry = LoopTelemetry()  # its applied_gradient callback (no frames come in)
-        common.make_subscription(
+        ros.make_subscription(
             self,
             Vector3Stamped,
-            common.APPLIED_GRADIENT,
+            interface.APPLIED_GRADIENT,
             self.on_applied,
-            common.CHAIN_QOS if self.mode == "lockstep" else common.LATEST_QOS,
+            ros.CHAIN_QOS if self.mode == "lockstep" else ros.LATEST_QOS,
         )
         self.sent_wall: dict[int, float] = {}
         self.sent_lock = threading.Lock()  # the real-time loop and the executor share it
@@ -419,7 +417,7 @@ class PlantSimulator(Node):
             # With the frames, the clock: a graph that waits (for a reference that has ended,
             # say) must see the time it waits at. Between clock_period ticks the clock would
             # stay behind, and a bag player waiting for it to pass its last sample never ends.
-            self.clock_pub.publish(Clock(clock=common.ns_to_stamp(self.k * self.dt_ns)))
+            self.clock_pub.publish(Clock(clock=ros.ns_to_stamp(self.k * self.dt_ns)))
             for stamp, _, y, answer in self.pending:
                 if answer is None:
                     self.publish_frame(stamp, y, again=True)
@@ -450,7 +448,7 @@ class PlantSimulator(Node):
             if self.arrived != self.k:  # the first time at this step
                 self.arrived = self.k
                 if self.k % self.clock_every == 0:
-                    self.clock_pub.publish(Clock(clock=common.ns_to_stamp(stamp)))
+                    self.clock_pub.publish(Clock(clock=ros.ns_to_stamp(stamp)))
                 while True:
                     if self.next_frame is None:
                         self.next_frame = self._frame()
@@ -511,7 +509,7 @@ class PlantSimulator(Node):
         self._after_step()
 
     def on_applied(self, msg: Vector3Stamped) -> None:
-        stamp = common.stamp_to_ns(msg.header.stamp)
+        stamp = ros.stamp_to_ns(msg.header.stamp)
         u = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
         if not np.isfinite(u).all():
             u = np.zeros(3)
@@ -678,7 +676,7 @@ class PlantSimulator(Node):
             )
         if self.mode == "realtime":
             values.update(on_time=self.on_time, late=self.late, skipped_measurements=self.skipped)
-        level = common.OK
+        level = ros.OK
         waiting = not self.started
         message = "waiting for subscribers" if waiting else "stepping"
         if self.phantom is not None:
@@ -689,9 +687,9 @@ class PlantSimulator(Node):
                 contact_time_s=round(self.contact_steps * self.scenario.dt, 3),
             )
             if self.touching:
-                level, message = common.WARN, "robot against the vessel wall"
+                level, message = ros.WARN, "robot against the vessel wall"
         self.latencies = []
-        self.diag_pub.publish(common.diagnostics_message(self, level, message, values))
+        self.diag_pub.publish(ros.diagnostics_message(self, level, message, values))
 
     def on_shutdown(self) -> None:
         self.stop_realtime_loop()
@@ -739,7 +737,7 @@ class PlantSimulator(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(PlantSimulator, "plant_simulator", args)
+    return ros.run(PlantSimulator, "plant_simulator", args)
 
 
 if __name__ == "__main__":

@@ -17,16 +17,16 @@ import sys
 
 from rclpy.parameter import Parameter
 
-from . import common
+from .. import interface, ros
+from ..ros.intra import IntraProcessBus
 from .chain import DEFERRED_TOPICS, LOCAL_TOPICS
 from .coil_driver import CoilDriver
 from .controller import ControllerNode
-from .intra import IntraProcessBus
 from .observer import ObserverNode
 from .plant_simulator import PlantSimulator
 
 #: The chain's own hand-offs and the plant's measurement.
-SIM_LOCAL_TOPICS = (*LOCAL_TOPICS, common.MEASURED_POSITION)
+SIM_LOCAL_TOPICS = (*LOCAL_TOPICS, interface.MEASURED_POSITION)
 
 
 def _build() -> list:
@@ -35,9 +35,9 @@ def _build() -> list:
     bus = IntraProcessBus(
         SIM_LOCAL_TOPICS,
         deferred_topics=DEFERRED_TOPICS,
-        next_turn_topics=(common.MEASURED_POSITION,),
+        next_turn_topics=(interface.MEASURED_POSITION,),
     )
-    return common.compose(bus, _plant, ObserverNode, ControllerNode, CoilDriver)
+    return ros.compose(bus, _plant, ObserverNode, ControllerNode, CoilDriver)
 
 
 def _plant() -> PlantSimulator:
@@ -47,12 +47,12 @@ def _plant() -> PlantSimulator:
     )
     if plant.mode != "lockstep":
         plant.destroy_node()
-        raise common.NodeConfigError("sim_chain runs in lock-step only (mode: lockstep)")
+        raise ros.NodeConfigError("sim_chain runs in lock-step only (mode: lockstep)")
     return plant
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run(_build, "sim_chain", args)
+    return ros.run(_build, "sim_chain", args)
 
 
 if __name__ == "__main__":
