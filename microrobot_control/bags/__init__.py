@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from .cdr import parse_reference, restamped
+from .cdr import pack_stamp, parse_reference, restamped
 from .errors import BagError
 from .reading import (
     SESSION_TOPICS,
@@ -54,6 +54,7 @@ __all__ = [
     "JOINT_STATE_TYPE",
     "REFERENCE_TOPIC",
     "typestore",
+    "pack_stamp",
     "parse_reference",
     "restamped",
     "STORAGES",

@@ -117,6 +117,16 @@ def _parse_clock(buf: bytes) -> tuple[int, tuple[float, ...]]:
 _STAMP = struct.Struct("<iI")
 
 
+def pack_stamp(buf: bytearray, stamp_ns: int) -> None:
+    """Write ``stamp_ns`` [ns] as the header stamp of the CDR_LE message in ``buf``, in place.
+
+    The stamp is the message's first field, after the 4-byte encapsulation header: sec (int32)
+    then nanosec (uint32), at offset 4. Shared by the replay (:func:`restamped`) and the
+    nodes' pre-serialised templates (``ros.raw_messages``).
+    """
+    _STAMP.pack_into(buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+
+
 def restamped(data: bytes, stamp_ns: int) -> bytes:
     """A copy of the serialised message ``data`` (CDR_LE, first field a std_msgs/Header) with
     its header stamp set to ``stamp_ns`` [ns]; the rest is untouched, so a replay publishes
@@ -130,8 +140,7 @@ def restamped(data: bytes, stamp_ns: int) -> bytes:
     if stamp_ns < 0:
         raise ValueError(f"stamp {stamp_ns} ns is negative")
     out = bytearray(data)
-    # The stamp is the message's first field: sec (int32) then nanosec (uint32), at offset 4.
-    _STAMP.pack_into(out, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+    pack_stamp(out, stamp_ns)
     return bytes(out)
 
 

@@ -7,18 +7,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..world.reference import minimum_jerk
+
 # ---------------------------------------------------------------------------------------------
 # synthetic reference
-
-
-def _smoothstep5(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quintic 0 -> 1 on [0, 1] with zero first and second derivatives at both ends."""
-    s = np.clip(tau, 0.0, 1.0)
-    inside = (tau > 0.0) & (tau < 1.0)
-    w = s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
-    dw = np.where(inside, 30.0 * s**2 * (1.0 - s) ** 2, 0.0)
-    ddw = np.where(inside, 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s), 0.0)
-    return w, dw, ddw
 
 
 def synthetic_reference(
@@ -89,7 +81,11 @@ def synthetic_reference(
         f += amplitude[j] * (np.sin(arg) - np.sin(phase[j]))
         df += amplitude[j] * omega[j] * np.cos(arg)
         ddf -= amplitude[j] * omega[j] ** 2 * np.sin(arg)
-    w, dw, ddw = _smoothstep5(t[:, 0] / ramp_s)
+    tau = t[:, 0] / ramp_s
+    w, dw, ddw = minimum_jerk(tau)
+    # the derivatives exactly +0.0 outside the move (the profile gives -0.0 at its end)
+    inside = (tau > 0.0) & (tau < 1.0)
+    dw, ddw = np.where(inside, dw, 0.0), np.where(inside, ddw, 0.0)
     w, dw, ddw = w[:, None], dw[:, None] / ramp_s, ddw[:, None] / ramp_s**2  # d/dt, not d/dtau
     dp = w * f
     v = dw * f + w * df

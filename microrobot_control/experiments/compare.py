@@ -87,6 +87,7 @@ from ..config import Robot, Scenario, config_path, load_robot, load_scenario
 from ..control.controller import TrackingController
 from ..control.observer import LuenbergerObserver
 from ..model import error_model, plant_model, zoh
+from ..world.reference import minimum_jerk
 
 #: Controllers in the order they are reported.
 CONTROLLERS = ("lmi_paper_lambda", "lmi_min_lambda", "gpc", "pid", "lqg")
@@ -136,16 +137,6 @@ LQR_SETTINGS: dict[str, float] = {"e_max": 2.0e-4, "i_max": 4.0e-6, "u_bar_max":
 # The experiment
 
 
-def _min_jerk(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Minimum-jerk profile ``10 s^3 - 15 s^4 + 6 s^5`` and its two derivatives in s."""
-    s = np.clip(s, 0.0, 1.0)
-    return (
-        s**3 * (10.0 - 15.0 * s + 6.0 * s**2),
-        30.0 * s**2 * (1.0 - s) ** 2,
-        60.0 * s * (1.0 - s) * (1.0 - 2.0 * s),
-    )
-
-
 def reference_1d(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The predefined 1D reference (see :data:`MOVES`).
 
@@ -165,7 +156,7 @@ def reference_1d(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     acc = np.zeros_like(t)
     for t0, t1, start, stop in MOVES:
         span, amp = t1 - t0, stop - start
-        s, ds, dds = _min_jerk((t - t0) / span)
+        s, ds, dds = minimum_jerk((t - t0) / span)
         inside = (t > t0) & (t < t1)
         p += amp * s
         v += np.where(inside, amp * ds / span, 0.0)

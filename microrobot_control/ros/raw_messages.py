@@ -26,9 +26,8 @@ from typing import Any
 import numpy as np
 from rclpy.serialization import deserialize_message
 
-from ..bags import typestore
+from ..bags import pack_stamp, typestore
 
-_STAMP = struct.Struct("<iI")
 _F64 = struct.Struct("<d")
 _STORE = typestore()
 
@@ -108,7 +107,7 @@ class CdrTemplate:
         """The serialised message stamped ``stamp_ns`` [ns] with ``values`` in ``fields``."""
         buf = bytearray(self._template)
         stamp_ns = int(stamp_ns)
-        _STAMP.pack_into(buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        pack_stamp(buf, stamp_ns)
         if self._pack is not None and self.offsets:
             self._pack.pack_into(buf, self.offsets[0], *values)
         else:

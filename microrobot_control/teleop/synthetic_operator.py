@@ -4,7 +4,7 @@ It stands in for a human to record the bundled joystick sessions, and says so (`
 The script, in the vessel frame:
 
 1. rest at the root's first point (the injection point) for `lead_in_s`;
-2. minimum-jerk moves (`reference._minimum_jerk` in arc length) along the centerline toward
+2. minimum-jerk moves (`reference.minimum_jerk` in arc length) along the centerline toward
    the target branch, from bifurcation to bifurcation, resting `pause_s` at each one and at
    the far end, which is where the robot stops fitting (`reference.fitting_path` with the
    robot's radius and `clearance`);
@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from ..world.reference import _minimum_jerk, fitting_path
+from ..world.reference import fitting_path, minimum_jerk
 from .falcon.kinematics import WORKSPACE, Box
 
 DEFAULT_ROBOT_RADIUS = 0.25e-3  # [m] the bundled robot (config/robot.yaml)
@@ -314,7 +314,7 @@ class SyntheticOperator:
         k = np.clip(np.searchsorted(self._t0, t, side="right") - 1, 0, len(self._t0) - 1)
         t0, t1, s0, s1 = self._t0[k], self._t1[k], self._s0[k], self._s1[k]
         span = t1 - t0
-        f, df, _ = _minimum_jerk((t - t0) / span)
+        f, df, _ = minimum_jerk((t - t0) / span)
         return s0 + (s1 - s0) * f, (s1 - s0) * df / span
 
     def path(self, t: Any) -> np.ndarray:
@@ -335,7 +335,7 @@ class SyntheticOperator:
         if self._clutch_move is None:
             return np.zeros(t.shape + (3,))
         a, b = self._clutch_move
-        f, _, _ = _minimum_jerk((t - a) / (b - a))
+        f, _, _ = minimum_jerk((t - a) / (b - a))
         return np.asarray(f)[..., None] * self.clutch_shift
 
     def hand_path(self, t: Any) -> np.ndarray:

@@ -49,8 +49,23 @@ class LissajousReference:
         return float(np.max(self.amplitude * self.omega * np.hypot(drag, self.omega)))
 
 
-def _minimum_jerk(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quintic 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1] and its first two derivatives."""
+def minimum_jerk(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The minimum-jerk profile: the quintic 10 tau^3 - 15 tau^4 + 6 tau^5 from 0 to 1 on
+    [0, 1], zero velocity and acceleration at both ends, and its two derivatives in tau.
+
+    The one implementation of the project's smooth moves (the centerline references, the 1D
+    comparison's reference, the synthetic reference bag).
+
+    Parameters
+    ----------
+    tau : array_like
+        Normalised time [-]; clipped to [0, 1] (before 0 the profile is 0, after 1 it is 1).
+
+    Returns
+    -------
+    s, ds, dds : ndarray
+        The profile [-] and its first and second derivatives in tau [-].
+    """
     tau = np.clip(tau, 0.0, 1.0)
     s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
     ds = 30.0 * tau**2 * (1.0 - tau) ** 2
@@ -108,10 +123,10 @@ def centerline_reference(
     out = t < move
     hold = (t >= move) & (t < move + pause_s)
     back = (t >= move + pause_s) & (t < 2.0 * move + pause_s)
-    f, df, ddf = _minimum_jerk(t[out] / move)
+    f, df, ddf = minimum_jerk(t[out] / move)
     s[out], ds[out], dds[out] = length * f, length * df / move, length * ddf / move**2
     s[hold] = length
-    f, df, ddf = _minimum_jerk((t[back] - move - pause_s) / move)
+    f, df, ddf = minimum_jerk((t[back] - move - pause_s) / move)
     s[back], ds[back], dds[back] = length * (1 - f), -length * df / move, -length * ddf / move**2
     p = spline(s)
     d1 = spline(s, 1)
