@@ -346,8 +346,8 @@ def test_recorder_writes_a_session(ctx, tmp_path: Path) -> None:
             ),
         )
         after = time.time_ns()
-        recorder.on_shutdown()
-        recorder.on_shutdown()  # idempotent
+        recorder.before_exit()
+        recorder.before_exit()  # idempotent
     finally:
         executor.shutdown()
         recorder.destroy_node()

@@ -4,7 +4,6 @@ completion, and everyone outside still gets them through the middleware."""
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 
 import pytest
 import rclpy
@@ -15,12 +14,6 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from microrobot_control import ros
 from microrobot_control.ros.executor import LeanExecutor
 from microrobot_control.ros.intra import IntraProcessBus, IntraProcessError, merged_qos
-
-
-@pytest.fixture(autouse=True)
-def no_bus_left_installed() -> Iterator[None]:
-    yield
-    ros.use_intra_process(None)
 
 
 def spin_until(executor, predicate, timeout: float = 5.0) -> bool:
@@ -49,46 +42,42 @@ def test_hand_over_in_order_without_reentry_and_publish_outside(ros_context: Con
     """A -> 'command' -> B -> 'applied' -> A, fed by an outside 'measured' topic: each callback
     finishes before the next starts, and an outside node sees 'applied' too."""
     bus = IntraProcessBus(["command", "applied"])
-    ros.use_intra_process(bus)
     events: list[str] = []
     busy: list[str] = []
-    try:
-        a = rclpy.create_node("a", context=ros_context)
-        b = rclpy.create_node("b", context=ros_context)
-        command_pub = ros.make_publisher(a, Vector3Stamped, "command", ros.CHAIN_QOS)
-        applied_pub = ros.make_publisher(b, Vector3Stamped, "applied", ros.CHAIN_QOS)
+    a = rclpy.create_node("a", context=ros_context)
+    b = rclpy.create_node("b", context=ros_context)
+    command_pub = ros.make_publisher(a, Vector3Stamped, "command", ros.CHAIN_QOS, bus=bus)
+    applied_pub = ros.make_publisher(b, Vector3Stamped, "applied", ros.CHAIN_QOS, bus=bus)
 
-        def guarded(name, body):
-            def callback(msg):
-                assert not busy, f"{name} entered while {busy} runs"
-                busy.append(name)
-                events.append(f"{name}:{msg.header.stamp.nanosec}")
-                body(msg)
-                busy.pop()
+    def guarded(name, body):
+        def callback(msg):
+            assert not busy, f"{name} entered while {busy} runs"
+            busy.append(name)
+            events.append(f"{name}:{msg.header.stamp.nanosec}")
+            body(msg)
+            busy.pop()
 
-            return callback
+        return callback
 
-        def a_measured(msg):
-            command_pub.publish(ros.vector3_stamped(msg.header.stamp.nanosec, (1, 2, 3)))
+    def a_measured(msg):
+        command_pub.publish(ros.vector3_stamped(msg.header.stamp.nanosec, (1, 2, 3)))
 
-        def b_command(msg):
-            applied_pub.publish(msg)
+    def b_command(msg):
+        applied_pub.publish(msg)
 
-        sub = ros.make_subscription(
-            a, PointStamped, "measured", guarded("a.measured", a_measured), ros.INPUT_QOS
-        )
-        assert sub is None  # registered on the bus, not a subscription of its own
-        ros.make_subscription(
-            b, PointStamped, "measured", guarded("b.measured", lambda m: None), ros.CHAIN_QOS
-        )
-        ros.make_subscription(
-            b, Vector3Stamped, "command", guarded("b.command", b_command), ros.CHAIN_QOS
-        )
-        ros.make_subscription(
-            a, Vector3Stamped, "applied", guarded("a.applied", lambda m: None), ros.CHAIN_QOS
-        )
-    finally:
-        ros.use_intra_process(None)
+    sub = ros.make_subscription(
+        a, PointStamped, "measured", guarded("a.measured", a_measured), ros.INPUT_QOS, bus=bus
+    )
+    assert sub is None  # registered on the bus, not a subscription of its own
+    ros.make_subscription(
+        b, PointStamped, "measured", guarded("b.measured", lambda m: None), ros.CHAIN_QOS, bus=bus
+    )
+    ros.make_subscription(
+        b, Vector3Stamped, "command", guarded("b.command", b_command), ros.CHAIN_QOS, bus=bus
+    )
+    ros.make_subscription(
+        a, Vector3Stamped, "applied", guarded("a.applied", lambda m: None), ros.CHAIN_QOS, bus=bus
+    )
     bus.open()
     with pytest.raises(IntraProcessError, match="after the bus was opened"):
         bus.subscribe(a, PointStamped, "late", lambda m: None, ros.INPUT_QOS, None)

@@ -274,7 +274,7 @@ def test_coil_driver_clips_refuses_and_zeroes_on_shutdown(graph: Graph) -> None:
     np.testing.assert_allclose(vec3(applied[3].vector), [0.01, 0.02, -0.03], rtol=1e-12)
     assert driver.level.level == 1.0
 
-    driver.on_shutdown()
+    driver.before_exit()
     assert graph.spin_until(lambda: len(applied) == 5)
     np.testing.assert_allclose(vec3(applied[4].vector), np.zeros(3), atol=0.0)
     # after the last step's answer, and not a step's stamp
@@ -427,7 +427,7 @@ def test_coil_driver_wall_time_refuses_the_future_and_stamps_its_last_zero_now(
     np.testing.assert_allclose(vec3(applied[0].vector), np.zeros(3), atol=0.0)
     assert driver.count["refused"] == 1 and "future" in driver.fault
     before = graph.now_ns()
-    driver.on_shutdown()
+    driver.before_exit()
     assert graph.spin_until(lambda: len(applied) == 2)
     assert before <= stamp_ns(applied[1]) <= graph.now_ns()  # the clock's now, not a stamp seen
     np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
@@ -508,7 +508,7 @@ def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -
     ramp = driver.level.ramp_time
     np.testing.assert_allclose(currents[3].effort, bias_only * (1 - 2e-3 / ramp), atol=1e-9)
     assert np.abs(vec3(applied[3].vector)).max() < 1e-9
-    driver.on_shutdown()
+    driver.before_exit()
     assert graph.spin_until(lambda: len(currents) == 5)
     assert np.all(np.array(currents[4].effort) == 0.0)
 
@@ -922,7 +922,7 @@ def test_plant_realtime_world_keeps_wall_time_and_answers_count(
     steps = node.k
     # the answers sent are on their way to the plant: let them arrive (under load they lag)
     graph.spin_until(lambda: len(node.all_latencies) >= len(answered), timeout=5.0)
-    node.on_shutdown()
+    node.before_exit()
     # the world kept wall time: about a step a millisecond since it started
     assert 400 <= steps <= 1000 * elapsed + 50
     stamps = np.array([stamp_ns(m) for m in measurements])
@@ -968,7 +968,7 @@ def test_plant_realtime_camera_exposes_a_frame_every_period(graph: Graph, tmp_pa
 
     assert graph.spin_until(answer_all, timeout=10.0)
     graph.spin_until(lambda: len(node.all_latencies) >= len(answered), timeout=5.0)
-    node.on_shutdown()
+    node.before_exit()
     stamps = np.array([stamp_ns(m) for m in measurements])
     assert len(stamps) >= 20
     assert np.all((stamps - node.t0_ns) % (10 * MS) == 0) and np.all(np.diff(stamps) > 0)

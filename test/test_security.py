@@ -41,7 +41,7 @@ def published_in_code(node: str) -> set[str]:
     if node == "bag_player":
         return set(REPLAYED)
     source = (NODES / f"{node}.py").read_text()
-    names = re.findall(r"make_publisher\(\s*self,\s*[\w.]+,\s*interface\.([A-Z_]+)", source)
+    names = re.findall(r"self\.publisher\(\s*[\w.]+,\s*interface\.([A-Z_]+)", source)
     return {getattr(interface, n).lstrip("/") for n in names}
 
 

@@ -91,7 +91,7 @@ def load_samples(
 CONSISTENCY_WARNING = 0.01
 
 
-class BagPlayer(Node):
+class BagPlayer(ros.GraphNode, Node):
     """See the module docstring. ``kwargs`` go to :class:`rclpy.node.Node` (``context``,
     ``parameter_overrides``, ...)."""
 
@@ -170,12 +170,9 @@ class BagPlayer(Node):
             )
 
         self.pubs = {
-            name: ros.make_publisher(self, REPLAYED[name][0], name, REPLAYED[name][1])
-            for name in self.counts
+            name: self.publisher(REPLAYED[name][0], name, REPLAYED[name][1]) for name in self.counts
         }
-        self.diag_pub = ros.make_publisher(
-            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
-        )
+        self.diag_pub = self.publisher(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
         self.next = 0  # index of the next sample to publish
         self.reference_ns = -(2**63)  # re-stamped time of the last reference sample published
         self.sent = dict.fromkeys(self.counts, 0)
@@ -186,14 +183,14 @@ class BagPlayer(Node):
         self.wall_clock0_ns = 0  # the node clock at the wall-mode start [ns]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == "sim":
-            ros.make_subscription(self, ClockMsg, interface.CLOCK, self.on_clock, ros.CLOCK_QOS)
+            self.subscription(ClockMsg, interface.CLOCK, self.on_clock, ros.CLOCK_QOS)
         else:
             self.create_timer(0.001, self.wall_tick, clock=steady)
             if self.wait_for_plant:
                 from geometry_msgs.msg import PointStamped
 
-                ros.make_subscription(
-                    self, PointStamped, interface.MEASURED_POSITION, self.on_plant, ros.LATEST_QOS
+                self.subscription(
+                    PointStamped, interface.MEASURED_POSITION, self.on_plant, ros.LATEST_QOS
                 )
         self.create_timer(0.02, self.check_done, clock=steady)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
@@ -294,7 +291,7 @@ class BagPlayer(Node):
             values["clock_s"] = self.clock_ns * 1e-9
         self.diag_pub.publish(ros.diagnostics_message(self, ros.OK, message, values))
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         self.publish_diagnostics()
 
 

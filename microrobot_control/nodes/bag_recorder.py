@@ -53,11 +53,9 @@ import importlib
 import os
 import sys
 import time
-from array import array
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
@@ -75,6 +73,7 @@ from rosbags.interfaces import (
 )
 
 from .. import bags, interface, ros
+from ..live.recorder_lag import RecorderLag
 
 QOS_BY_TOPIC: dict[str, QoSProfile] = {
     interface.REFERENCE: ros.REFERENCE_QOS,
@@ -152,37 +151,7 @@ def _contract_name(topic: str) -> str | None:
     return None
 
 
-class RecorderLag:
-    """How far behind the publishers the recorder received: receive minus source time.
-
-    The loop's latency is read from the source times in the bag; this is the recorder's own
-    lag, reported apart (at nice 10 under load it reached seconds while the loop's stayed
-    under 40 ms).
-    """
-
-    def __init__(self) -> None:
-        self.lags_ns = array("q")
-        self.worst: tuple[int, str] = (0, "")
-
-    def add(self, name: str, lag_ns: int) -> None:
-        self.lags_ns.append(lag_ns)
-        if lag_ns > self.worst[0]:
-            self.worst = (lag_ns, name)
-
-    def summary(self) -> dict[str, str]:
-        """``recorder_lag_{p50,p99,max}_s`` and the topic of the max; empty if none."""
-        if not self.lags_ns:
-            return {}
-        lag = np.frombuffer(self.lags_ns, dtype=np.int64) * 1e-9
-        return {
-            "recorder_lag_p50_s": f"{np.percentile(lag, 50):.6f}",
-            "recorder_lag_p99_s": f"{np.percentile(lag, 99):.6f}",
-            "recorder_lag_max_s": f"{lag.max():.6f}",
-            "recorder_lag_max_topic": self.worst[1],
-        }
-
-
-class BagRecorder(Node):
+class BagRecorder(ros.GraphNode, Node):
     """See the module docstring. ``kwargs`` go to :class:`rclpy.node.Node`."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -285,7 +254,7 @@ class BagRecorder(Node):
             callback = functools.partial(self.on_message, name)
         else:
             callback = functools.partial(self.on_message_no_info, name)
-        sub = ros.make_subscription(self, self.classes[name], name, callback, qos, raw=True)
+        sub = self.subscription(self.classes[name], name, callback, qos, raw=True)
         self.subs[name] = sub
         self.resolved[name] = sub.topic_name
         self.counts[sub.topic_name] = 0
@@ -370,11 +339,11 @@ class BagRecorder(Node):
         total = sum(self.counts.values())
         self.get_logger().info(f"closed {self.out}: {total} messages")
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         self.close()
 
     def destroy_node(self) -> None:
-        self.close()  # also when on_shutdown was not called (the context went away first)
+        self.close()  # also when before_exit was not called (the context went away first)
         super().destroy_node()
 
 

@@ -67,6 +67,7 @@ from std_srvs.srv import Trigger
 
 from .. import interface, ros
 from ..actuation.ramp import ArmingLevel, limit_rate, slew_limit
+from ..actuation.saturation import POLICIES, saturate
 from ..config import config_path, load_robot
 from ..errors import MicrorobotError
 from ..live.fault_log import FaultLog
@@ -75,15 +76,6 @@ from ..live.supervisor import Fault
 from ..live.telemetry import LoopTelemetry
 from ..ros.raw_messages import CdrTemplate
 
-
-def saturate(u: np.ndarray, u_max: float, policy: str) -> np.ndarray:
-    """Limit a gradient [T/m]: per axis (``clip``) or keeping its direction (``scale``)."""
-    if policy == "scale":
-        peak = float(np.max(np.abs(u)))
-        return u * (u_max / peak) if peak > u_max else u.copy()
-    return np.clip(u, -u_max, u_max)
-
-
 #: The slowest camera the loop is designed for (10 frames/s): a command may wait one frame
 #: period beyond the certified delay before it is stale, no more.
 SLOWEST_FRAME_S = 0.1
@@ -91,7 +83,7 @@ SLOWEST_FRAME_S = 0.1
 GRAPH_NODES = ("coil_driver", "controller", "observer", "plant_simulator")
 
 
-class CoilDriver(LifecycleNode):
+class CoilDriver(ros.GraphNode, LifecycleNode):
     def __init__(self, **kwargs) -> None:
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("coil_driver", **kwargs)
@@ -112,7 +104,7 @@ class CoilDriver(LifecycleNode):
             high=100.0,
         )
         self.policy = ros.declare_str(
-            self, "saturation", "clip", "how the limit applies", choices=("clip", "scale")
+            self, "saturation", "clip", "how the limit applies", choices=POLICIES
         )
         self.timeout = ros.declare_float(
             self,
@@ -239,14 +231,9 @@ class CoilDriver(LifecycleNode):
         self.refusing_since: int | None = None
         self.last_actuated: int | None = None  # time [ns] of the last actuation (slew limits)
         self.gradient = np.zeros(3)
-        self.pub = ros.make_publisher(
-            self, Vector3Stamped, interface.APPLIED_GRADIENT, ros.CHAIN_QOS
-        )
-        self.diag_pub = ros.make_publisher(
-            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
-        )
-        ros.make_subscription(
-            self,
+        self.pub = self.publisher(Vector3Stamped, interface.APPLIED_GRADIENT, ros.CHAIN_QOS)
+        self.diag_pub = self.publisher(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
+        self.subscription(
             Vector3Stamped,
             interface.GRADIENT_COMMAND,
             self.on_command,
@@ -255,13 +242,12 @@ class CoilDriver(LifecycleNode):
         if self.allocator is not None:
             # Volatile: a hardware bridge matched late must not get a second of old
             # setpoints (transient local replayed up to 1000 of them).
-            self.currents_pub = ros.make_publisher(
-                self, JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS
+            self.currents_pub = self.publisher(
+                JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS
             )
         if self.allocator is not None or self.lockstep:
             # Lock-step needs the measurement of every step, with or without the coil model.
-            ros.make_subscription(
-                self,
+            self.subscription(
                 PointStamped,
                 interface.MEASURED_POSITION,
                 self.on_measurement,
@@ -354,6 +340,13 @@ class CoilDriver(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        # The lifecycle's shutdown transition (from any primary state): disarmed, and the
+        # coils left at zero at once, as when the process exits.
+        self.active = False
+        self.before_exit()
         return TransitionCallbackReturn.SUCCESS
 
     def arm(self) -> str:
@@ -684,7 +677,7 @@ class CoilDriver(LifecycleNode):
         if currents is not None:
             self.currents_pub.publish(self.currents_cdr.fill(stamp, currents.tolist()))
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         """Leave the coils at zero: the last word of the driver is a zero gradient. In
         lock-step it is stamped 1 ns after the last step answered: after everything it
         follows, and never a step's stamp, so never taken for a step's answer."""

@@ -40,7 +40,6 @@ reset keeps the watch on.
 
 from __future__ import annotations
 
-import bisect
 import struct
 import sys
 import time
@@ -62,64 +61,12 @@ from ..control.gains import controller_section
 from ..control.observer import InputTimeline
 from ..errors import MicrorobotError
 from ..live.fault_log import FaultLog
+from ..live.reference_buffer import ReferenceBuffer
 from ..live.supervisor import Supervisor, SupervisorError, SupervisorLimits
 from ..live.telemetry import LoopTelemetry
 
 
-class ReferenceBuffer:
-    """Reference samples by stamp, interpolated at any time inside their span."""
-
-    def __init__(self, keep_ns: int) -> None:
-        self.stamps: list[int] = []
-        self.values: list[np.ndarray] = []  # (3, 3): p, v, a
-        self.keep_ns = keep_ns
-        self.first: int | None = None  # stamp of the first sample ever added
-
-    def add(self, stamp: int, value: np.ndarray) -> bool:
-        """Add a sample; False (and nothing added) if it is older than the newest one."""
-        if self.stamps and stamp <= self.stamps[-1]:
-            if stamp == self.stamps[-1]:
-                self.values[-1] = value
-                return True
-            return False
-        if not self.stamps:
-            self.first = stamp
-        self.stamps.append(stamp)
-        self.values.append(value)
-        return True
-
-    def newest(self) -> int | None:
-        return self.stamps[-1] if self.stamps else None
-
-    def begins_after(self, stamp: int) -> bool:
-        """Whether ``stamp`` lies before the first sample ever added (held, not interpolated)."""
-        return self.first is not None and stamp < self.first
-
-    def at(self, stamp: int) -> np.ndarray | None:
-        """p, v, a at ``stamp``; before the first sample, hold its position at rest."""
-        if not self.stamps:
-            return None
-        i = bisect.bisect_left(self.stamps, stamp)
-        if i == 0:
-            if self.stamps[0] == stamp:
-                return self.values[0]
-            held = np.zeros((3, 3))
-            held[0] = self.values[0][0]
-            return held
-        if i == len(self.stamps):
-            return self.values[-1]
-        t0, t1 = self.stamps[i - 1], self.stamps[i]
-        w = (stamp - t0) / (t1 - t0)
-        return (1.0 - w) * self.values[i - 1] + w * self.values[i]
-
-    def forget_before(self, stamp: int) -> None:
-        i = bisect.bisect_left(self.stamps, stamp - self.keep_ns)
-        if i > 1:
-            del self.stamps[: i - 1]
-            del self.values[: i - 1]
-
-
-class ControllerNode(Node):
+class ControllerNode(ros.GraphNode, Node):
     def __init__(self, **kwargs) -> None:
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("controller", **kwargs)
@@ -250,21 +197,15 @@ class ControllerNode(Node):
         )
         self.coil_driver_timeout_ns = round(supervision["coil_driver_timeout"] * 1e9)
 
-        self.pub = ros.make_publisher(
-            self, Vector3Stamped, interface.GRADIENT_COMMAND, ros.CHAIN_QOS
-        )
-        self.diag_pub = ros.make_publisher(
-            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
-        )
-        ros.make_subscription(
-            self,
+        self.pub = self.publisher(Vector3Stamped, interface.GRADIENT_COMMAND, ros.CHAIN_QOS)
+        self.diag_pub = self.publisher(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
+        self.subscription(
             Odometry,
             interface.STATE_ESTIMATE,
             self.on_estimate,
             ros.CHAIN_QOS if self.lockstep else ros.LATEST_QOS,
         )
-        ros.make_subscription(
-            self,
+        self.subscription(
             PointStamped,
             interface.MEASURED_POSITION,
             self.on_measurement,
@@ -273,8 +214,7 @@ class ControllerNode(Node):
         # Raw bytes, parsed for the three vectors used: the reference comes at 1 kHz from the
         # Falcon, and rclpy's deserialisation of a MultiDOFJointTrajectory cost 80 us here
         # against 7.6 us for the parse (microbenchmark, 2026-12-17).
-        ros.make_subscription(
-            self,
+        self.subscription(
             MultiDOFJointTrajectory,
             interface.REFERENCE,
             self.on_reference,
@@ -314,8 +254,8 @@ class ControllerNode(Node):
         self.driver_answered = False
         self.create_service(Trigger, "~/reset", self.on_reset)
         if not self.lockstep:
-            ros.make_subscription(
-                self, Vector3Stamped, interface.APPLIED_GRADIENT, self.on_applied, ros.LATEST_QOS
+            self.subscription(
+                Vector3Stamped, interface.APPLIED_GRADIENT, self.on_applied, ros.LATEST_QOS
             )
             self.create_timer(0.01, self.watch_coil_driver)
         self.create_timer(1.0, self.publish_diagnostics)

@@ -80,7 +80,7 @@ REFERENCE_FIELDS = [
 ]
 
 
-class FalconJoystick(Node):
+class FalconJoystick(ros.GraphNode, Node):
     def __init__(self, **kwargs) -> None:
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("falcon_joystick", **kwargs)
@@ -385,24 +385,19 @@ class FalconJoystick(Node):
         if self.operator is not None:
             self.hand = self.operator.sampled_hand(rate_hz=1000.0)
 
-        self.ref_pub = ros.make_publisher(
-            self, MultiDOFJointTrajectory, interface.REFERENCE, ros.REFERENCE_QOS
+        self.ref_pub = self.publisher(
+            MultiDOFJointTrajectory, interface.REFERENCE, ros.REFERENCE_QOS
         )
-        self.pose_pub = ros.make_publisher(self, PoseStamped, interface.FALCON_POSE, ros.INPUT_QOS)
-        self.buttons_pub = ros.make_publisher(self, Joy, interface.FALCON_BUTTONS, ros.INPUT_QOS)
-        self.diag_pub = ros.make_publisher(
-            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
+        self.pose_pub = self.publisher(PoseStamped, interface.FALCON_POSE, ros.INPUT_QOS)
+        self.buttons_pub = self.publisher(Joy, interface.FALCON_BUTTONS, ros.INPUT_QOS)
+        self.diag_pub = self.publisher(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
+        self.subscription(
+            WrenchStamped, interface.FALCON_FORCE_COMMAND, self.on_force, ros.LATEST_QOS
         )
-        ros.make_subscription(
-            self, WrenchStamped, interface.FALCON_FORCE_COMMAND, self.on_force, ros.LATEST_QOS
-        )
-        ros.make_subscription(
-            self, Odometry, interface.STATE_ESTIMATE, self.on_estimate, ros.LATEST_QOS
-        )
+        self.subscription(Odometry, interface.STATE_ESTIMATE, self.on_estimate, ros.LATEST_QOS)
         self.plant_seen = False
         if self.wait_for_plant:
-            self.plant_sub = ros.make_subscription(
-                self,
+            self.plant_sub = self.subscription(
                 PointStamped,
                 interface.MEASURED_POSITION,
                 self.on_measurement,
@@ -423,9 +418,7 @@ class FalconJoystick(Node):
         self.re_engaged_at: float | None = None
         self.last_buttons = 0
         self._ref_cdr: CdrTemplate | None = None
-        self.state_pub = ros.make_publisher(
-            self, DiagnosticStatus, interface.FALCON_STATE, ros.LATCHED_QOS
-        )
+        self.state_pub = self.publisher(DiagnosticStatus, interface.FALCON_STATE, ros.LATCHED_QOS)
         self.published_state = ""
         self.count = {
             "cycles": 0,
@@ -722,7 +715,7 @@ class FalconJoystick(Node):
         joy.buttons = [int(buttons >> i & 1) for i in range(FALCON_BUTTONS)]
         self.buttons_pub.publish(joy)
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         """Leave the grip free: stop the loop, zero torque, then close the device."""
         self.stop_loop.set()
         if self.loop.is_alive():

@@ -39,7 +39,7 @@ from ..live.telemetry import LoopTelemetry
 from ..world.timing import DEFAULT_MAX_GAP
 
 
-class ObserverNode(Node):
+class ObserverNode(ros.GraphNode, Node):
     def __init__(self, **kwargs) -> None:
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("observer", **kwargs)
@@ -125,19 +125,15 @@ class ObserverNode(Node):
             frame_period_s=gains.sample_period, wall_stamps=not self.lockstep
         )
 
-        self.pub = ros.make_publisher(self, Odometry, interface.STATE_ESTIMATE, ros.CHAIN_QOS)
-        self.diag_pub = ros.make_publisher(
-            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
-        )
-        ros.make_subscription(
-            self,
+        self.pub = self.publisher(Odometry, interface.STATE_ESTIMATE, ros.CHAIN_QOS)
+        self.diag_pub = self.publisher(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
+        self.subscription(
             PointStamped,
             interface.MEASURED_POSITION,
             self.on_measurement,
             ros.INPUT_QOS if self.lockstep else ros.LATEST_QOS,
         )
-        ros.make_subscription(
-            self,
+        self.subscription(
             Vector3Stamped,
             interface.APPLIED_GRADIENT,
             self.on_applied,

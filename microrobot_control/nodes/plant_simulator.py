@@ -56,6 +56,7 @@ from .. import interface, ros
 from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
 from ..experiments.metrics import CONTACT_TOLERANCE_M
+from ..live.retry import RetryBackoff
 from ..live.telemetry import LoopTelemetry
 from ..ros.raw_messages import CdrTemplate
 from ..ros.vessel_markers import phantom_markers
@@ -74,7 +75,7 @@ SLICE_STEPS = 200
 RETRY_BACKOFF_CAP_S = 0.1
 
 
-class PlantSimulator(Node):
+class PlantSimulator(ros.GraphNode, Node):
     def __init__(self, **kwargs) -> None:
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
         super().__init__("plant_simulator", **kwargs)
@@ -269,10 +270,8 @@ class PlantSimulator(Node):
         self.k = 0
         self._load_block()
 
-        self.measure_pub = ros.make_publisher(
-            self, PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS
-        )
-        self.truth_pub = ros.make_publisher(self, Odometry, interface.GROUND_TRUTH, ros.CHAIN_QOS)
+        self.measure_pub = self.publisher(PointStamped, interface.MEASURED_POSITION, ros.CHAIN_QOS)
+        self.truth_pub = self.publisher(Odometry, interface.GROUND_TRUTH, ros.CHAIN_QOS)
         # Both go out as filled CDR templates: a quarter of the cost of message objects.
         point = PointStamped()
         point.header.frame_id = interface.VESSEL_FRAME
@@ -285,17 +284,15 @@ class PlantSimulator(Node):
             truth,
             [f"pose.pose.position.{a}" for a in "xyz"] + [f"twist.twist.linear.{a}" for a in "xyz"],
         )
-        self.diag_pub = ros.make_publisher(
-            self, DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS
-        )
+        self.diag_pub = self.publisher(DiagnosticArray, interface.DIAGNOSTICS, ros.DIAGNOSTICS_QOS)
         self.clock_pub = (
-            ros.make_publisher(self, Clock, interface.CLOCK, ros.CLOCK_QOS)
+            self.publisher(Clock, interface.CLOCK, ros.CLOCK_QOS)
             if self.mode == "lockstep"
             else None
         )
         if self.phantom is not None:
-            self.markers_pub = ros.make_publisher(
-                self, MarkerArray, interface.VESSEL_MARKERS, ros.MARKERS_QOS
+            self.markers_pub = self.publisher(
+                MarkerArray, interface.VESSEL_MARKERS, ros.MARKERS_QOS
             )
             self.markers_pub.publish(
                 phantom_markers(
@@ -303,8 +300,7 @@ class PlantSimulator(Node):
                 )
             )
         self.telemetry = LoopTelemetry()  # its applied_gradient callback (no frames come in)
-        ros.make_subscription(
-            self,
+        self.subscription(
             Vector3Stamped,
             interface.APPLIED_GRADIENT,
             self.on_applied,
@@ -326,8 +322,7 @@ class PlantSimulator(Node):
         self.last_stamp: int | None = None
         self.started = False
         self.matched_at: float | None = None
-        self.last_publish_wall = 0.0
-        self.retry_wait = self.retry_period  # the current retry interval (backing off) [s]
+        self.retry = RetryBackoff(self.retry_period, RETRY_BACKOFF_CAP_S)
         self.rate_window = (time.monotonic(), 0)
         self.create_timer(1.0, self.publish_diagnostics)
         if self.mode == "lockstep":
@@ -413,7 +408,7 @@ class PlantSimulator(Node):
         if not self.started or self.done or not self.pending:
             return
         now = time.perf_counter() if now is None else now
-        if now - self.last_publish_wall > self.retry_wait:
+        if self.retry.due(now):
             # With the frames, the clock: a graph that waits (for a reference that has ended,
             # say) must see the time it waits at. Between clock_period ticks the clock would
             # stay behind, and a bag player waiting for it to pass its last sample never ends.
@@ -422,9 +417,7 @@ class PlantSimulator(Node):
                 if answer is None:
                     self.publish_frame(stamp, y, again=True)
             self.publish_truth(self.k * self.dt_ns)
-            self.last_publish_wall = now
-            cap = max(self.retry_period, RETRY_BACKOFF_CAP_S)
-            self.retry_wait = min(2.0 * self.retry_wait, cap)
+            self.retry.retried(now)
 
     def _frame(self) -> tuple[int, bool, int]:
         """The next frame of the timing model: (exposure step, delivered, actuation [ns])."""
@@ -485,13 +478,11 @@ class PlantSimulator(Node):
 
     def publish_frame(self, stamp_ns: int, y: list[float], *, again: bool = False) -> None:
         now = time.perf_counter()
-        if not again:
-            self.retry_wait = self.retry_period  # progress: retry promptly again
         with self.sent_lock:
             self.sent_wall.setdefault(stamp_ns, now)
         if self.first_publish_wall is None:
             self.first_publish_wall = now
-        self.last_publish_wall = now
+        self.retry.sent(now, again=again)  # a new frame is progress: retry promptly again
         self.measure_pub.publish(self.measure_cdr.fill(stamp_ns, y))
         self.published += 1
 
@@ -691,7 +682,7 @@ class PlantSimulator(Node):
         self.latencies = []
         self.diag_pub.publish(ros.diagnostics_message(self, level, message, values))
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         self.stop_realtime_loop()
         self.write_latency_file()
 
@@ -701,7 +692,7 @@ class PlantSimulator(Node):
             self.realtime_loop.join(timeout=5.0)
 
     def destroy_node(self) -> None:
-        self.stop_realtime_loop()  # also when on_shutdown was not called
+        self.stop_realtime_loop()  # also when before_exit was not called
         super().destroy_node()
 
     def write_latency_file(self) -> None:
@@ -717,7 +708,7 @@ class PlantSimulator(Node):
             "camera_rate_hz": self.scenario.sample_rate / self.frame_steps,
             # from the first measurement published to the last [s]
             "wall_s": (
-                self.last_publish_wall - self.first_publish_wall
+                self.retry.last_sent - self.first_publish_wall
                 if self.first_publish_wall is not None
                 else 0.0
             ),

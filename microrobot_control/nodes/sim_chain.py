@@ -14,6 +14,7 @@ plant always runs on wall time (``use_sim_time`` false), the other three on the 
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 from rclpy.parameter import Parameter
 
@@ -40,10 +41,10 @@ def _build() -> list:
     return ros.compose(bus, _plant, ObserverNode, ControllerNode, CoilDriver)
 
 
-def _plant() -> PlantSimulator:
+def _plant(**kwargs: Any) -> PlantSimulator:
     # The plant is the clock: whatever use_sim_time the process is given is for the others.
     plant = PlantSimulator(
-        parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, False)]
+        parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, False)], **kwargs
     )
     if plant.mode != "lockstep":
         plant.destroy_node()

@@ -3,6 +3,7 @@
 - ``qos``: the QoS profiles of the graph's topics and their incompatibility events.
 - ``messages``: stamps, stamped vectors, diagnostics.
 - ``parameters``: parameters declared with descriptors and ranges, gains sections, timing.
+- ``graph_node``: ``GraphNode``, the nodes' base: their endpoints and their process's contract.
 - ``endpoints``: publishers and subscriptions, through DDS or the intra-process bus (``intra``).
 - ``runtime``: the executor (``executor``), scheduling, flushing, ``main()`` and its exit status.
 - ``raw_messages``: messages published as pre-serialised CDR templates.
@@ -14,7 +15,8 @@ Topic names, message types and frames are in ``microrobot_control.interface`` (n
 
 from __future__ import annotations
 
-from .endpoints import compose, make_publisher, make_subscription, use_intra_process
+from .endpoints import compose, make_publisher, make_subscription
+from .graph_node import GraphNode
 from .messages import (
     ERROR,
     OK,
@@ -92,8 +94,8 @@ __all__ = [
     "declare_frame_timing",
     "refuse_other_period",
     "refuse_unverified",
-    "use_intra_process",
     "compose",
+    "GraphNode",
     "make_publisher",
     "make_subscription",
     "make_executor",

@@ -14,34 +14,25 @@ from .intra import IntraProcessBus
 from .messages import stamp_to_ns
 from .qos import publisher_events, subscription_events
 
-#: Installed by a process that composes several nodes (the ``chain`` node); None otherwise.
-_INTRA_PROCESS: IntraProcessBus | None = None
 
-
-def use_intra_process(bus: IntraProcessBus | None) -> None:
-    """Route the publishers and subscriptions made from now on through ``bus`` (None: off)."""
-    global _INTRA_PROCESS
-    _INTRA_PROCESS = bus
-
-
-def compose(bus: IntraProcessBus, *factories: Callable[[], Node]) -> list[Node]:
-    """The nodes ``factories`` make, built with ``bus`` installed, then the bus opened: the
-    nodes of one process that hand over to each other (``chain``, ``sim_chain``)."""
-    use_intra_process(bus)
-    try:
-        nodes = [factory() for factory in factories]
-    finally:
-        use_intra_process(None)
+def compose(bus: IntraProcessBus, *factories: Callable[..., Node]) -> list[Node]:
+    """The nodes ``factories`` make, each given ``intra_process=bus``, then the bus opened:
+    the nodes of one process that hand over to each other (``chain``, ``sim_chain``)."""
+    nodes = [factory(intra_process=bus) for factory in factories]
     bus.open()
     return nodes
 
 
-def make_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile):
+def make_publisher(
+    node: Node, msg_type: Any, topic: str, qos: QoSProfile, *, bus: IntraProcessBus | None = None
+):
+    """A publisher with the incompatible-QoS log; through ``bus`` when the topic is local to it
+    (the middleware publisher still serves the process's outside subscribers)."""
     publisher = node.create_publisher(
         msg_type, topic, qos, event_callbacks=publisher_events(node, topic)
     )
-    if _INTRA_PROCESS is not None and _INTRA_PROCESS.is_local(node, topic):
-        return _INTRA_PROCESS.publisher(node, topic, publisher)
+    if bus is not None and bus.is_local(node, topic):
+        return bus.publisher(node, topic, publisher)
     return publisher
 
 
@@ -54,13 +45,20 @@ def _create_subscription(
 
 
 def make_subscription(
-    node: Node, msg_type: Any, topic: str, callback: Callable, qos: QoSProfile, *, raw: bool = False
+    node: Node,
+    msg_type: Any,
+    topic: str,
+    callback: Callable,
+    qos: QoSProfile,
+    *,
+    raw: bool = False,
+    bus: IntraProcessBus | None = None,
 ):
-    """A subscription with the incompatible-QoS log; with an intra-process bus installed (and
-    not ``raw``), registered on the bus instead, and None is returned."""
+    """A subscription with the incompatible-QoS log; with an intra-process ``bus`` (and not
+    ``raw``), registered on the bus instead, and None is returned."""
     callback = _timed(node, topic, callback)
-    if _INTRA_PROCESS is not None and not raw:
-        _INTRA_PROCESS.subscribe(node, msg_type, topic, callback, qos, _create_subscription)
+    if bus is not None and not raw:
+        bus.subscribe(node, msg_type, topic, callback, qos, _create_subscription)
         return None
     return _create_subscription(node, msg_type, topic, callback, qos, raw=raw)
 

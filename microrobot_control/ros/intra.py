@@ -121,8 +121,8 @@ class IntraProcessBus:
         measurement) would otherwise never return to the executor, which then could take no
         reference, run no timer and see no SIGINT.
 
-    Use: build the nodes with the bus installed (:func:`microrobot_control.ros.
-    use_intra_process`), then call :meth:`open` before spinning.
+    Use: build the nodes with the bus (``intra_process=bus``, as
+    :func:`microrobot_control.ros.compose` does), then call :meth:`open` before spinning.
     """
 
     def __init__(

@@ -19,6 +19,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from ..errors import MicrorobotError
 from .executor import LeanExecutor
+from .graph_node import GraphNode
 from .parameters import EXIT_CONFIG, NodeConfigError
 from .security import security_check
 
@@ -148,13 +149,15 @@ def apply_scheduling() -> list[str]:
 
 
 def run(
-    node_factory: Callable[[], Node | list[Node]], name: str, args: list[str] | None = None
+    node_factory: Callable[[], GraphNode | list[GraphNode]],
+    name: str,
+    args: list[str] | None = None,
 ) -> int:
     """Init, build the node (or nodes: composed in one process, one executor), spin until
     SIGINT/SIGTERM or a node is done, then clean up.
 
     rclpy's own signal handlers are replaced by ours: they only ask the loop to stop, so the
-    context is still valid when the node's ``on_shutdown`` runs (the coil driver publishes its
+    context is still valid when the node's ``before_exit`` runs (the coil driver publishes its
     zero gradient there). A bad parameter, gains file or bag prints one line and returns 2.
     A node sets ``done = True`` to end by itself and ``exit_status`` to fail.
     """
@@ -187,7 +190,7 @@ def run(
             rclpy.try_shutdown()
             return EXIT_CONFIG
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    nodes: list[Node] = []
+    nodes: list[GraphNode] = []
     status = 0
     try:
         built = node_factory()
@@ -201,13 +204,9 @@ def run(
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
-        while (
-            not stop.is_set()
-            and rclpy.ok()
-            and not any(getattr(node, "done", False) for node in nodes)
-        ):
+        while not stop.is_set() and rclpy.ok() and not any(node.done for node in nodes):
             executor.spin_once(timeout_sec=0.05)
-        drain_s = max((float(getattr(node, "drain_s", 0.0)) for node in nodes), default=0.0)
+        drain_s = max((node.drain_s for node in nodes), default=0.0)
         if drain_s > 0.0 and rclpy.ok():
             drain(executor, nodes, timeout_s=drain_s)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -223,14 +222,13 @@ def run(
         # Every node's last words first (the coil driver's zero gradient reaches a composed
         # observer that still exists), then the nodes go.
         for node in nodes:
-            finisher = getattr(node, "on_shutdown", None)
-            if finisher is not None and rclpy.ok():
-                finisher()
+            if rclpy.ok():
+                node.before_exit()
         if rclpy.ok():
-            flush_s = max((float(getattr(node, "flush_s", 2.0)) for node in nodes), default=2.0)
+            flush_s = max((node.flush_s for node in nodes), default=2.0)
             flush_publishers(nodes, timeout_s=flush_s)
         for node in nodes:
-            status = status or int(getattr(node, "exit_status", 0))
+            status = status or int(node.exit_status)
             node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous.items():
