@@ -71,7 +71,7 @@ setup(
         "threadpoolctl",
     ],
     extras_require={
-        "test": ["pytest", "ruff", "colcon-common-extensions", "mcap-ros2-support"],
+        "test": ["pytest", "ruff", "mypy", "colcon-common-extensions", "mcap-ros2-support"],
     },
     zip_safe=True,
     maintainer="microrobot_control developers",

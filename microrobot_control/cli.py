@@ -216,6 +216,7 @@ def cmd_simulate(args) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
+        assert result.log is not None  # simulate() above keeps the logs (logs=True, its default)
         result.log.save(out / "log.npz")
         (out / "metrics.json").write_text(json.dumps(m.as_dict(), indent=2) + "\n")
         print(f"  wrote {out / 'log.npz'} and {out / 'metrics.json'}")

@@ -227,7 +227,7 @@ class CoilSystem:
     def _magpylib_coil(self, coil: Coil) -> Any:
         import magpylib
 
-        parts = []
+        parts: list[magpylib.current.Circle | magpylib.current.Polyline] = []
         for w in coil.windings:
             current = coil.turns * w.sense  # one ampere of channel current
             if w.kind == "loop":

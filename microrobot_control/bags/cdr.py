@@ -98,7 +98,7 @@ def parse_reference(buf: bytes) -> tuple[int, tuple[float, ...]]:
         raise ValueError("points[0] has no transform")
     p = c.vec3()
     c.skip_f64(4 + 7 * (n - 1))
-    out = p
+    out: tuple[float, ...] = p
     for _ in range(2):  # velocities, accelerations: linear (3 doubles), angular (3)
         n = c.u32()
         if n == 0:

@@ -363,7 +363,8 @@ def _level(value: Any) -> int:
 def _read_diagnostics(reader: AnyReader, topic: str) -> tuple[DiagnosticsRecord, ...]:
     out = []
     for connection, log_ns, raw in reader.messages(connections=reader.topics[topic].connections):
-        msg = reader.deserialize(raw, connection.msgtype)
+        # Any: a diagnostic_msgs/DiagnosticArray of the typestore (deserialize says object)
+        msg: Any = reader.deserialize(raw, connection.msgtype)
         status = tuple(
             DiagnosticStatusRecord(
                 name=s.name,
@@ -470,11 +471,11 @@ def read_coil_currents(path: str | Path, *, once_per_stamp: bool = True) -> Coil
             rows.append(effort)
     if names is None:
         return None
-    stamps, rows = np.asarray(stamps, dtype=np.int64), np.array(rows).reshape(len(rows), -1)
+    t_ns, current = np.asarray(stamps, dtype=np.int64), np.array(rows).reshape(len(rows), -1)
     if once_per_stamp:
         # A lock-step step published again is answered again, with the same stamp (with most
         # steps repeated, the thermal model's median interval was 0 and the report failed).
-        unique, first = np.unique(stamps, return_index=True)
-        return CoilCurrents(unique, names, rows[first])
-    order = np.argsort(stamps, kind="stable")
-    return CoilCurrents(stamps[order], names, rows[order])
+        unique, first = np.unique(t_ns, return_index=True)
+        return CoilCurrents(unique, names, current[first])
+    order = np.argsort(t_ns, kind="stable")
+    return CoilCurrents(t_ns[order], names, current[order])

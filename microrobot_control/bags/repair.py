@@ -123,6 +123,8 @@ def repair_bag(bag: str | Path, *, out: str | Path | None = None) -> RepairRepor
             writer.close()
     if writer is None:
         raise BagRepairError(f"{source}: no readable message")
+    # the writer is made for a message, and that iteration sets both (or raises out of here)
+    assert first is not None and last is not None
     return RepairReport(
         source=source,
         output=output,

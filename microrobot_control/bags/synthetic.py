@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..world.reference import minimum_jerk
 
@@ -16,10 +16,10 @@ from ..world.reference import minimum_jerk
 def synthetic_reference(
     duration_s: float = 60.0,
     rate_hz: float = 1000.0,
-    start: Sequence[float] = (1e-3, 1e-3, 2.5e-3),
+    start: ArrayLike = (1e-3, 1e-3, 2.5e-3),
     seed: int = 0,
     *,
-    box_m: Sequence[float] = (4e-3, 4e-3, 2e-3),
+    box_m: ArrayLike = (4e-3, 4e-3, 2e-3),
     max_speed_mps: float = 1e-3,
     ramp_s: float = 8.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 from rosbags.interfaces import (
@@ -26,7 +26,7 @@ from .types import REFERENCE_TOPIC, REFERENCE_TYPE, typestore
 STORAGES = ("mcap", "sqlite3")
 
 _STORAGE_PLUGINS = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-_BAG_VERSION = 9
+_BAG_VERSION: Final = 9  # Final: the literal 9 that Writer's Literal[8, 9] wants
 
 
 # ---------------------------------------------------------------------------------------------
@@ -203,8 +203,8 @@ class RawBagWriter:
         chunk = getattr(storage, "chunk", None)
         if chunk is None or not chunk.bio.tell():
             return
-        storage.close_chunk()
-        storage.bio.flush()
+        storage.close_chunk()  # type: ignore[union-attr]  # rosbags internal: MCAP writer only
+        storage.bio.flush()  # type: ignore[union-attr]  # rosbags internal: MCAP writer only
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Store ``key: value`` under ``custom_data`` in ``metadata.yaml`` (before ``close``)."""

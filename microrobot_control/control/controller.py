@@ -19,6 +19,7 @@ in the direction that pushes further into saturation.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..kernels import controller_step
 
@@ -51,7 +52,7 @@ class TrackingController:
         u_max: float,
         dt: float,
         *,
-        gravity: np.ndarray = (0.0, 0.0, 0.0),
+        gravity: ArrayLike = (0.0, 0.0, 0.0),
         feed_gravity: bool = True,
         integrate_measurement: bool = True,
     ) -> None:

@@ -257,8 +257,9 @@ def synthesize(
         if minimize_lambda:
             lam_min.append(ctl.lambda_)
         axes.append(axis_gains)
+    x, y, z = axes
     gains = Gains(
-        axes=tuple(axes),
+        axes=(x, y, z),
         a=robot.a,
         b=robot.b,
         u_max=robot.u_max,

@@ -14,6 +14,7 @@ It loads with ``--ros-args --params-file FILE`` and with :func:`read_gains`.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -189,11 +190,14 @@ class ControllerSection:
 
 
 def observer_section(
-    params: dict[str, Any], *, source: str = "<memory>", prefix: str = "observer.ros__parameters."
+    params: Mapping[str, Any],
+    *,
+    source: str = "<memory>",
+    prefix: str = "observer.ros__parameters.",
 ) -> ObserverSection:
     """Validate the observer's parameters (a flat mapping, as a node receives them)."""
     r = _Reader(params, source, prefix)
-    axes = tuple(
+    x, y, z = (
         ObserverAxis(
             L=_matrix(r, f"L_{name}", (2,)),
             mu=r.number(f"mu_{name}", positive=True),
@@ -202,7 +206,7 @@ def observer_section(
         for name in AXES
     )
     return ObserverSection(
-        axes=axes,
+        axes=(x, y, z),
         a=r.number("a", positive=True),
         b=r.number("b", positive=True),
         sample_period=r.number("sample_period", 1.0e-3, positive=True),
@@ -211,7 +215,10 @@ def observer_section(
 
 
 def controller_section(
-    params: dict[str, Any], *, source: str = "<memory>", prefix: str = "controller.ros__parameters."
+    params: Mapping[str, Any],
+    *,
+    source: str = "<memory>",
+    prefix: str = "controller.ros__parameters.",
 ) -> ControllerSection:
     """Validate the controller's parameters (a flat mapping, as a node receives them)."""
     r = _Reader(params, source, prefix)
@@ -242,8 +249,9 @@ def controller_section(
             path=source,
             key=prefix + "formulation",
         )
+    x, y, z = axes
     return ControllerSection(
-        axes=tuple(axes),
+        axes=(x, y, z),
         a=r.number("a", positive=True),
         b=r.number("b", positive=True),
         u_max=r.number("u_max", positive=True),
@@ -271,7 +279,7 @@ def gains_from_dict(data: dict[str, Any], *, source: str = "<memory>") -> Gains:
                 path=source,
                 key=f"observer.ros__parameters.{name}",
             )
-    axes = tuple(
+    x, y, z = (
         AxisGains(
             K=c.K,
             lambda_=c.lambda_,
@@ -287,7 +295,7 @@ def gains_from_dict(data: dict[str, Any], *, source: str = "<memory>") -> Gains:
         for c, o in zip(ctl.axes, obs.axes, strict=True)
     )
     return Gains(
-        axes=axes,
+        axes=(x, y, z),
         a=ctl.a,
         b=ctl.b,
         u_max=ctl.u_max,

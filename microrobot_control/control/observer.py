@@ -13,6 +13,7 @@ from __future__ import annotations
 import bisect
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..kernels import correct, gap_gain, observer_step, propagate
 from ..model import plant_model, zoh
@@ -97,9 +98,9 @@ class LuenbergerObserver:
         L: np.ndarray,
         dt: float,
         *,
-        gravity: np.ndarray = (0.0, 0.0, 0.0),
-        position0: np.ndarray = (0.0, 0.0, 0.0),
-        velocity0: np.ndarray = (0.0, 0.0, 0.0),
+        gravity: ArrayLike = (0.0, 0.0, 0.0),
+        position0: ArrayLike = (0.0, 0.0, 0.0),
+        velocity0: ArrayLike = (0.0, 0.0, 0.0),
     ) -> None:
         L = np.asarray(L, dtype=float)
         if L.shape != (3, 2) or not np.all(np.isfinite(L)):
@@ -133,7 +134,7 @@ class LuenbergerObserver:
         """Estimated velocity [m/s] (a copy)."""
         return self.state[:, 1].copy()
 
-    def reset(self, position: np.ndarray, velocity: np.ndarray = (0.0, 0.0, 0.0)) -> None:
+    def reset(self, position: ArrayLike, velocity: ArrayLike = (0.0, 0.0, 0.0)) -> None:
         """Restart the estimate at ``position`` [m] and ``velocity`` [m/s]."""
         self.state[:, 0] = np.asarray(position, dtype=float).reshape(3)
         self.state[:, 1] = np.asarray(velocity, dtype=float).reshape(3)
@@ -259,9 +260,9 @@ class TimedObserver:
         period: float,
         *,
         max_gap: float,
-        gravity: np.ndarray = (0.0, 0.0, 0.0),
-        position0: np.ndarray = (0.0, 0.0, 0.0),
-        velocity0: np.ndarray = (0.0, 0.0, 0.0),
+        gravity: ArrayLike = (0.0, 0.0, 0.0),
+        position0: ArrayLike = (0.0, 0.0, 0.0),
+        velocity0: ArrayLike = (0.0, 0.0, 0.0),
     ) -> None:
         L = np.asarray(L, dtype=float)
         if L.shape != (3, 2) or not np.all(np.isfinite(L)):
@@ -283,7 +284,7 @@ class TimedObserver:
         self._gain = np.zeros((3, 2))
         self.reset(position0, velocity0)
 
-    def reset(self, position: np.ndarray, velocity: np.ndarray = (0.0, 0.0, 0.0)) -> None:
+    def reset(self, position: ArrayLike, velocity: ArrayLike = (0.0, 0.0, 0.0)) -> None:
         """Restart the estimate at ``position`` [m], ``velocity`` [m/s], before any stamp."""
         self.state[:, 0] = np.asarray(position, dtype=float).reshape(3)
         self.state[:, 1] = np.asarray(velocity, dtype=float).reshape(3)

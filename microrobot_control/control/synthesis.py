@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -168,8 +169,10 @@ def design_observer(
         constraints.append(_sym(lyap + 2.0 * pole_limit * scaling.t_s * Po) >> MARGIN * np.eye(2))
     problem = cp.Problem(cp.Minimize(cp.norm(Mo)), constraints)
     solve_time = _solve(problem, f"{label}: LMI 25 (Theorem 1, mu = {mu:g})")
-    Po_s = Po.value
-    L_s = np.linalg.solve(Po_s, Mo.value)
+    Po_s, Mo_s = Po.value, Mo.value
+    # _solve returned, so the status is OPTIMAL and cvxpy has set both variables' values
+    assert Po_s is not None and Mo_s is not None
+    L_s = np.linalg.solve(Po_s, Mo_s)
     L = (Si @ L_s).ravel() / (scaling.t_s * scaling.p_s)
     Po_si = S @ Po_s @ S
     return ObserverDesign(L=L, Po=Po_si, mu=float(mu), solve_time=solve_time)
@@ -303,7 +306,9 @@ def design_controller(
         raise SynthesisError(
             f"{label}: pole_limit {pole_limit:g} must exceed the decay rate alpha {alpha:g}"
         )
-    kwargs = dict(Cz=Cz, X0=X0, alpha=alpha, pole_limit=pole_limit, scaling=scaling, margin=margin)
+    kwargs: dict[str, Any] = dict(
+        Cz=Cz, X0=X0, alpha=alpha, pole_limit=pole_limit, scaling=scaling, margin=margin
+    )
     problem, Xc, Mc, gamma, S, Si, lambda_scale = _controller_problem(
         a, lambda_=lambda_, u_bar_max=u_bar_max, **kwargs
     )

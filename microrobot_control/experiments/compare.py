@@ -636,7 +636,8 @@ def compare_runs(
     n2 = int(GPC_SETTINGS["N2"])
     t_ext = np.arange(n + n2 + 1) * dt
     ref_ext = reference_1d(t_ext)
-    ref = tuple(r[:n] for r in ref_ext)
+    p_ext, v_ext, a_ext = ref_ext
+    ref = (p_ext[:n], v_ext[:n], a_ext[:n])
     lmi = design_lmi(robot, scenario)
     Kp, Ki, Kd = pid_gains(robot.a, PID_SETTINGS["p"])
     pid = PID(

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -240,7 +241,10 @@ def _run_one(index: int) -> tuple:
         logs=False,
         timing=timing,
     )
-    m = result.metrics
+    m, wall = result.metrics, result.wall
+    # every campaign has a phantom (run_montecarlo loads the default one, and the reference
+    # above is built along it), so every run has wall metrics
+    assert wall is not None
     return (
         draw.run_seed,
         draw.eta_factor,
@@ -251,9 +255,9 @@ def _run_one(index: int) -> tuple:
         m.max_error_m,
         m.peak_gradient_Tpm,
         m.saturated_fraction,
-        result.wall.min_clearance_m,
-        result.wall.wall_contacts,
-        result.wall.contact_time_s,
+        wall.min_clearance_m,
+        wall.wall_contacts,
+        wall.contact_time_s,
     )
 
 
@@ -346,7 +350,8 @@ def run_montecarlo(
                 collect(items)
     wall = time.perf_counter() - start
     columns = list(zip(*(rows[i] for i in range(runs)), strict=True))
-    arrays = {
+    # Any: they go as ** into MonteCarloResult, whose other fields are not arrays
+    arrays: dict[str, Any] = {
         name: np.array(col, dtype=np.int64 if name in ("run_seed", "wall_contacts") else float)
         for name, col in zip(RUN_FIELDS, columns, strict=True)
     }

@@ -447,11 +447,11 @@ def format_report(report: SessionReport) -> str:
         f"steps): p50 {_ms(m.latency_p50_s)}, p99 {_ms(m.latency_p99_s)}, "
         f"max {_ms(m.latency_max_s)}",
     ]
-    if m.recorder_lag_max_s is not None:
+    lag_p50, lag_p99, lag_max = m.recorder_lag_p50_s, m.recorder_lag_p99_s, m.recorder_lag_max_s
+    if lag_p50 is not None and lag_p99 is not None and lag_max is not None:
         lines.append(
             f"  recorder lag (its receive minus the publishers' send times, not the loop's): "
-            f"p50 {_ms(m.recorder_lag_p50_s)}, p99 {_ms(m.recorder_lag_p99_s)}, "
-            f"max {_ms(m.recorder_lag_max_s)}"
+            f"p50 {_ms(lag_p50)}, p99 {_ms(lag_p99)}, max {_ms(lag_max)}"
         )
     if m.coils is not None:
         c = m.coils

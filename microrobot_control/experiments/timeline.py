@@ -146,7 +146,7 @@ def session_timeline(session: Session) -> Timeline:
         p99 = round(float(np.percentile(latency, 99)), 4) if latency else None
         behind = why = None
         if hop_p99 and (p99 is None or p99 > frame_ns * 1e-6):
-            behind = max(hop_p99, key=hop_p99.get)
+            behind = max(hop_p99, key=hop_p99.__getitem__)
             node = dict((h, n) for h, n, _, _ in HOPS)[behind]
             values = node_values.get(node, {})
             own = values.get("cb_p99_ms")

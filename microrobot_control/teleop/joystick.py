@@ -373,6 +373,7 @@ class WorkspaceMapping:
                     st.output.copy() if st.output is not None else np.array(self._map(ax, ay, az))
                 )
                 st.clutched = True
+            assert st.held is not None  # set whenever clutched becomes True, cleared with it
             out = st.held.copy()
         else:
             if st.clutched:

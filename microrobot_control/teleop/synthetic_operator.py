@@ -368,7 +368,7 @@ class SyntheticOperator:
             raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
         dt = 1.0 / rate_hz
         n = int(math.ceil((self.duration + tail_s) / dt)) + 1
-        table = [tuple(map(float, row)) for row in self.hand(np.arange(n) * dt)]
+        table = [(float(x), float(y), float(z)) for x, y, z in self.hand(np.arange(n) * dt)]
         last = n - 1
 
         def hand(t: float) -> tuple[float, float, float]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..config import Scenario
 from ..kernels import (
@@ -104,8 +105,8 @@ class MicrorobotPlant:
         b: float,
         dt: float,
         *,
-        position0: np.ndarray = (0.0, 0.0, 0.0),
-        velocity0: np.ndarray = (0.0, 0.0, 0.0),
+        position0: ArrayLike = (0.0, 0.0, 0.0),
+        velocity0: ArrayLike = (0.0, 0.0, 0.0),
         wall: WallModel | None = None,
     ) -> None:
         A, B, _ = plant_model(a)

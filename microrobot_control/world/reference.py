@@ -6,6 +6,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 class LissajousReference:
@@ -26,10 +27,10 @@ class LissajousReference:
 
     def __init__(
         self,
-        start: np.ndarray,
+        start: ArrayLike,
         *,
-        amplitude: np.ndarray = (2.0e-3, 1.5e-3, 1.0e-3),
-        omega: np.ndarray = (0.31, 0.43, 0.23),
+        amplitude: ArrayLike = (2.0e-3, 1.5e-3, 1.0e-3),
+        omega: ArrayLike = (0.31, 0.43, 0.23),
     ) -> None:
         self.start = np.asarray(start, dtype=float).reshape(3)
         self.amplitude = np.asarray(amplitude, dtype=float).reshape(3)
@@ -156,10 +157,11 @@ class TrajectoryReference:
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity and acceleration at times ``t`` [s], shape (n, 3)."""
         t = np.asarray(t, dtype=float).reshape(-1)
-        return tuple(
+        p, v, a = (
             np.stack([np.interp(t, self.t, x[:, i]) for i in range(3)], axis=1)
             for x in (self.p, self.v, self.a)
         )
+        return p, v, a
 
 
 def fitting_path(

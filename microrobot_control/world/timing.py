@@ -193,7 +193,7 @@ class TimingModel:
         m = self.period_steps(sample_rate)
         n = -(-int(n_steps) // m)
         stream = FrameStream(self, sample_rate)
-        parts = []
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         while sum(len(p[0]) for p in parts) < n:
             parts.append(stream.next_block())
         exposure, delivered, act = (

@@ -152,9 +152,9 @@ class Phantom:
         e1 = np.cross(self._unit, helper)
         e1 /= np.linalg.norm(e1, axis=1)[:, None]
         e2 = np.cross(self._unit, e1)
-        frame = np.concatenate([self._unit, e1, e2])  # (3 S, 3)
-        self._frame = np.ascontiguousarray(frame.T)  # (3, 3 S)
-        self._offset = np.einsum("sk,sk->s", frame, np.tile(self._a, (3, 1)))  # (3 S,)
+        basis = np.concatenate([self._unit, e1, e2])  # (3 S, 3)
+        self._frame = np.ascontiguousarray(basis.T)  # (3, 3 S)
+        self._offset = np.einsum("sk,sk->s", basis, np.tile(self._a, (3, 1)))  # (3 S,)
 
     # -- description ---------------------------------------------------------------------------
 

@@ -395,7 +395,9 @@ class FalconDevice:
             self._homing = HomingState.HOMING if self.auto_home else HomingState.UNHOMED
             self._solution = None
 
-    def _forward(self, angles: tuple[float, float, float]) -> tuple[tuple[float, ...], int]:
+    def _forward(
+        self, angles: tuple[float, float, float]
+    ) -> tuple[tuple[float, float, float], int]:
         tol, max_iter = self.fk_tol, self.fk_max_iter
         try:
             sol = None
