@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from .actuation.saturation import POLICIES
 from .config import AXES, config_path, load_robot, load_scenario
 from .errors import MicrorobotError
 from .world.timing import DEFAULT_COAST_TIME, add_timing_arguments, describe, timing_from_arguments
@@ -189,6 +190,7 @@ def cmd_simulate(args) -> int:
         timing=timing,
         coast_time=args.coast_time,
         coast=args.coast,
+        saturation=args.saturation,
     )
     m = result.metrics
     print(f"simulated {m.duration_s:.1f} s at {scenario.sample_rate:g} Hz, gains {gains_name}")
@@ -239,6 +241,7 @@ def cmd_simulate(args) -> int:
                         timing=timing,
                         coast_time=args.coast_time,
                         coast=args.coast,
+                        saturation=args.saturation,
                     ).metrics,
                 )
             )
@@ -471,6 +474,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="predict",
         help="through lost frames: command on the observer's prediction (default) or hold the "
         "last command to its deadline (what the lock-step graph does)",
+    )
+    p.add_argument(
+        "--saturation",
+        choices=POLICIES,
+        default="clip",
+        help="the coils' limit per axis (default, the paper's) or on the whole vector, its "
+        "direction kept (scale): the coil driver's saturation parameter",
     )
     p.add_argument("--out", default=None, help="folder for log.npz and metrics.json")
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")

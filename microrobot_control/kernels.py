@@ -423,6 +423,7 @@ def issue_command(
     u,
     sat,
     u_limit,
+    scale_limit,
     applied,
     summary,
     timelines_switch,
@@ -433,14 +434,22 @@ def issue_command(
     t_truth,
     deadline,
 ):
-    """Put the command ``u`` (3,) on its way: clipped to the coils' limit ``u_limit`` into
-    ``applied``, counted in ``summary``, and recorded, until ``deadline`` [ns], in the
+    """Put the command ``u`` (3,) on its way: held to the coils' limit ``u_limit`` into
+    ``applied`` (per axis; with ``scale_limit`` the whole vector scaled, its direction kept,
+    as the coil driver's ``saturation: scale`` and ``actuation.saturation.saturate`` do),
+    counted in ``summary``, and recorded, until ``deadline`` [ns], in the
     controller's timeline (ring 2, as commanded, from ``t_act``), the observer's (ring 1, as
     applied, from ``t_act``) and the robot's (ring 0, as applied, from ``t_truth``). Returns 1
     if it saturated, 0 if not, -1 if a timeline was full."""
     any_sat = False
+    peak = max(abs(u[0]), abs(u[1]), abs(u[2]))
     for i in range(3):
-        applied[i] = min(max(u[i], -u_limit), u_limit)
+        if not scale_limit:
+            applied[i] = min(max(u[i], -u_limit), u_limit)
+        elif peak > u_limit:
+            applied[i] = u[i] * (u_limit / peak)
+        else:
+            applied[i] = u[i]
         if abs(applied[i]) > summary[PEAK_U]:
             summary[PEAK_U] = abs(applied[i])
         any_sat = any_sat or sat[i] or applied[i] != u[i]
@@ -520,6 +529,7 @@ def _closed_loop(
     g_ff,
     u_max,
     u_limit,
+    scale_limit,
     frame_ns,
     latency_ns,
     coast_ns,
@@ -715,6 +725,7 @@ def _closed_loop(
                 u,
                 sat,
                 u_limit,
+                scale_limit,
                 applied,
                 summary,
                 timelines_switch,
@@ -794,6 +805,7 @@ def _closed_loop(
                 u,
                 sat,
                 u_limit,
+                scale_limit,
                 applied,
                 summary,
                 timelines_switch,

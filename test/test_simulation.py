@@ -391,3 +391,54 @@ def test_signals_follow_the_scenario(scenario, hold):
     assert np.all(changes % hold_steps == 0)
     other_seed = ScenarioSignals(sc, seed=sc.seed + 1).window(0, n)
     assert not np.array_equal(other_seed[1], noise)
+
+
+def _issue(u: np.ndarray, u_limit: float, scale: bool) -> np.ndarray:
+    """The in-process actuation stage on one command (the plain Python kernel)."""
+    from microrobot_control.kernels import SUMMARY_SIZE, TIMELINE_CAPACITY, issue_command
+
+    applied = np.empty(3)
+    timelines = (
+        np.zeros((3, TIMELINE_CAPACITY), dtype=np.int64),
+        np.zeros((3, TIMELINE_CAPACITY), dtype=np.int64),
+        np.zeros((3, TIMELINE_CAPACITY, 3)),
+        np.zeros((3, 2), dtype=np.int64),
+    )
+    sat = np.zeros(3, dtype=np.bool_)
+    status = issue_command(
+        u, sat, u_limit, scale, applied, np.zeros(SUMMARY_SIZE), *timelines, 0, 0, 10
+    )
+    assert status in (0, 1)
+    return applied
+
+
+@pytest.mark.parametrize("policy", ["clip", "scale"])
+def test_in_process_actuation_is_the_coil_drivers_saturation(policy: str) -> None:
+    """simulate()'s actuation stage and the coil driver's saturate() are the same rule, bit
+    for bit, for commands inside and beyond the limit."""
+    from microrobot_control.actuation.saturation import saturate
+
+    rng = np.random.default_rng(3)
+    for u in rng.normal(0.0, 0.08, size=(200, 3)):
+        np.testing.assert_array_equal(_issue(u, 0.05, policy == "scale"), saturate(u, 0.05, policy))
+
+
+def test_scale_keeps_the_command_direction_where_the_robot_is_weaker(
+    robot, scenario, default_gains
+):
+    """With coils weaker than the gains assume, ``scale`` changes the run and keeps each applied
+    gradient within the limit; ``clip`` is the default, and an unknown policy is refused."""
+    weak = dataclasses.replace(robot, max_force=0.5 * robot.max_force)
+    runs = {
+        policy: simulate(weak, scenario, default_gains, duration=1.5, saturation=policy)
+        for policy in ("clip", "scale")
+    }
+    limit = weak.u_max
+    for result in runs.values():
+        assert np.max(np.abs(result.log.gradient)) <= limit * (1 + 1e-12)
+        assert result.log.saturated.any()
+    assert not np.array_equal(runs["clip"].log.gradient, runs["scale"].log.gradient)
+    default = simulate(weak, scenario, default_gains, duration=1.5)
+    np.testing.assert_array_equal(default.log.gradient, runs["clip"].log.gradient)
+    with pytest.raises(ValueError, match="saturation must be one of clip, scale"):
+        simulate(weak, scenario, default_gains, duration=1.5, saturation="wrap")

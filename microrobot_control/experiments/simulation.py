@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..actuation.saturation import POLICIES
 from ..config import Robot, Scenario
 from ..control.controller import TrackingController
 from ..control.gains import Gains
@@ -99,6 +100,7 @@ def simulate(
     coast_time: float = DEFAULT_COAST_TIME,
     max_gap: float | None = None,
     coast: str = "predict",
+    saturation: str = "clip",
 ) -> SimulationResult:
     """Run the 3D closed loop of ``scenario`` with ``gains`` on the true robot ``robot``.
 
@@ -142,6 +144,11 @@ def simulate(
         At a frame that never came, within ``coast_time`` of the last one: command on the
         observer's prediction (``predict``), or leave the last command acting (``hold``, what
         the lock-step graph does).
+    saturation : {"clip", "scale"}
+        How the coils' limit min(u_max of the gains, of the robot) applies to a command: per
+        axis (``clip``, the paper's) or to the whole vector, its direction kept (``scale``);
+        the coil driver's ``saturation`` parameter (:mod:`microrobot_control.actuation.
+        saturation`). The controller's own per-axis limit u_max comes first either way.
 
     Raises
     ------
@@ -162,6 +169,8 @@ def simulate(
         raise TimingError(f"max gap must be a positive number of seconds, got {max_gap!r}")
     if coast not in ("predict", "hold"):
         raise ValueError(f"coast must be 'predict' or 'hold', got {coast!r}")
+    if saturation not in POLICIES:
+        raise ValueError(f"saturation must be one of {', '.join(POLICIES)}, got {saturation!r}")
     if timing is None:
         timing = TimingModel(seed=scenario.seed if seed is None else seed)
     schedule = timing.frames(n, scenario.sample_rate)
@@ -230,6 +239,7 @@ def simulate(
         controller.g_ff,
         controller.u_max,
         u_limit,
+        saturation == "scale",
         round(frame_period * 1e9),
         round(timing.latency_s * 1e9),
         round(coast_time * 1e9),
