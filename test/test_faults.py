@@ -414,22 +414,28 @@ def test_a_late_subscriber_to_coil_currents_gets_no_old_setpoints(rig_and_chain)
     running_clean(rig, chain)
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    got = []
+    stamps: list[int] = []
     asked = QoSProfile(
         depth=1000,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,  # asks for history: none is offered
     )
+    subscribed_ns = time.time_ns()
     for qos in (asked, QoSProfile(depth=1000)):
         rig.node.create_subscription(
             JointState,
             interface.COIL_CURRENTS,
-            lambda m: got.append((time.time_ns() - ros.stamp_to_ns(m.header.stamp)) * 1e-9),
+            lambda m: stamps.append(ros.stamp_to_ns(m.header.stamp)),
             qos,
         )
     time.sleep(1.0)
-    assert got, "the volatile late subscriber gets the new setpoints"
-    assert max(got[:20]) < 0.2, got[:20]  # fresh ones only: no second of history replayed
+    assert stamps, "the volatile late subscriber gets the new setpoints"
+    # Judged by the samples' stamps, not by when this (possibly stalled) process ran their
+    # callbacks: replayed history would reach back the writer's depth, 1000 frames = 10 s;
+    # fresh setpoints are at most the chain's lag older than the subscription (0.5 s allows
+    # a loaded machine's stalls).
+    oldest = (subscribed_ns - min(stamps)) * 1e-9
+    assert oldest < 0.5, f"a setpoint stamped {oldest:.3f} s before the subscription"
 
 
 def test_a_second_publisher_on_gradient_command_is_a_fault_and_never_obeyed(rig_and_chain):
