@@ -54,3 +54,22 @@ def test_bundled_gains_record_their_period_and_certified_delay():
     for name, delay in (("gains.yaml", 16e-3), ("gains_realtime.yaml", 20e-3)):
         gains = read_gains(CONFIG_DIR / name)
         assert gains.certified_delay == certified_delay(gains) == pytest.approx(delay)
+
+
+def test_the_schema_is_what_a_gains_file_holds(default_gains) -> None:
+    """The nodes declare GAINS_SCHEMA's keys; a written gains file has exactly those keys, of
+    those kinds and lengths, in each section."""
+    from microrobot_control.control.gains import gains_to_dict, section_keys
+
+    data = gains_to_dict(default_gains)
+    for section in ("controller", "observer"):
+        written = data[section]["ros__parameters"]
+        keys = section_keys(section)
+        assert {k.name for k in keys} == set(written)
+        for key in keys:
+            value = written[key.name]
+            if key.kind == "doubles":
+                assert isinstance(value, list) and len(value) == key.length, key
+            else:
+                kind = {"double": float, "bool": bool, "string": str}[key.kind]
+                assert type(value) is kind, key

@@ -27,7 +27,7 @@ ALLOWED: dict[str, set[str]] = {
     "experiments": {
         "errors", "config", "model", "kernels", "world", "control", "actuation", "bags",
     },
-    "ros": {"errors", "config", "interface", "world", "bags"},
+    "ros": {"errors", "config", "interface", "world", "control", "bags"},  # control: gains schema
     "cli": {"errors", "config", "world", "control", "actuation", "bags", "experiments"},
     "nodes": {
         "errors", "config", "interface", "world", "control", "actuation", "live", "teleop",

@@ -27,6 +27,61 @@ from ..errors import ConfigError
 
 
 @dataclass(frozen=True)
+class GainsKey:
+    """One parameter of a gains-file section, as a node declares it.
+
+    ``kind`` is ``"double"``, ``"doubles"`` (an array of ``length``, a matrix row-major),
+    ``"bool"`` or ``"string"``. Per-axis keys have ``{axis}`` in their name.
+    """
+
+    name: str
+    kind: str
+    length: int = 0
+
+
+#: The gains-file schema: the keys of each section, from which the nodes declare their
+#: parameters and against which :func:`gains_to_dict` is tested. Per axis first, in AXES order.
+GAINS_SCHEMA: dict[str, tuple[GainsKey, ...]] = {
+    "controller": (
+        GainsKey("K_{axis}", "doubles", 3),
+        GainsKey("lambda_{axis}", "double"),
+        GainsKey("Xc_{axis}", "doubles", 9),
+        GainsKey("Cz_{axis}", "doubles", 9),
+        GainsKey("X0_{axis}", "doubles", 3),
+        GainsKey("u_bar_max_{axis}", "double"),
+        GainsKey("alpha_{axis}", "double"),
+        GainsKey("u_max", "double"),
+        GainsKey("a", "double"),
+        GainsKey("b", "double"),
+        GainsKey("feed_gravity", "bool"),
+        GainsKey("formulation", "string"),
+        GainsKey("sample_period", "double"),
+        GainsKey("certified_delay", "double"),
+    ),
+    "observer": (
+        GainsKey("L_{axis}", "doubles", 2),
+        GainsKey("mu_{axis}", "double"),
+        GainsKey("Po_{axis}", "doubles", 4),
+        GainsKey("a", "double"),
+        GainsKey("b", "double"),
+        GainsKey("sample_period", "double"),
+    ),
+}
+
+
+def section_keys(section: str) -> list[GainsKey]:
+    """The keys of gains-file ``section`` (``"controller"`` or ``"observer"``), per-axis keys
+    expanded (axis by axis, in the schema's order within an axis)."""
+    schema = GAINS_SCHEMA[section]
+    per_axis = [k for k in schema if "{axis}" in k.name]
+    shared = [k for k in schema if "{axis}" not in k.name]
+    expanded = [
+        GainsKey(k.name.format(axis=axis), k.kind, k.length) for axis in AXES for k in per_axis
+    ]
+    return expanded + shared
+
+
+@dataclass(frozen=True)
 class AxisGains:
     """Observer and controller data of one axis (see
     :mod:`microrobot_control.control.synthesis`)."""

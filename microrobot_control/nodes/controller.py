@@ -57,7 +57,7 @@ from ..bags import parse_reference
 from ..config import AXES
 from ..control.certificates import controller_checks
 from ..control.controller import TrackingController
-from ..control.gains import controller_section
+from ..control.gains import controller_section, section_keys
 from ..control.observer import InputTimeline
 from ..errors import MicrorobotError
 from ..live.fault_log import FaultLog
@@ -142,23 +142,10 @@ class ControllerNode(ros.GraphNode, Node):
             "",
             "supervisor: vessel phantom whose lumen the robot must stay in ('' = no lumen check)",
         )
-        keys = []
-        for a in AXES:
-            keys += [
-                (f"K_{a}", 3),
-                (f"lambda_{a}", 0),
-                (f"Xc_{a}", 9),
-                (f"Cz_{a}", 9),
-                (f"X0_{a}", 3),
-                (f"u_bar_max_{a}", 0),
-                (f"alpha_{a}", 0),
-            ]
-        keys += [("u_max", 0), ("a", 0), ("b", 0), ("feed_gravity", -1), ("formulation", -2)]
-        keys += [("sample_period", 0), ("certified_delay", 0)]
         gains, scenario = ros.verified_gains(
             self,
             "controller",
-            keys,
+            section_keys("controller"),
             controller_section,
             lambda gains: (
                 c

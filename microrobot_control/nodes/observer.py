@@ -33,7 +33,7 @@ from rclpy.node import Node
 from .. import interface, ros
 from ..config import AXES
 from ..control.certificates import gap_check, observer_checks
-from ..control.gains import observer_section
+from ..control.gains import observer_section, section_keys
 from ..control.observer import TimedObserver
 from ..live.telemetry import LoopTelemetry
 from ..world.timing import DEFAULT_MAX_GAP
@@ -81,12 +81,10 @@ class ObserverNode(ros.GraphNode, Node):
             "lock-step: an applied gradient acts from its measurement's stamp plus this [s] "
             "(the plant's timing model latency)",
         )
-        keys = [(f"L_{a}", 2) for a in AXES] + [(f"mu_{a}", 0) for a in AXES]
-        keys += [(f"Po_{a}", 4) for a in AXES] + [("a", 0), ("b", 0), ("sample_period", 0)]
         gains, scenario = ros.verified_gains(
             self,
             "observer",
-            keys,
+            section_keys("observer"),
             observer_section,
             lambda gains: (
                 c

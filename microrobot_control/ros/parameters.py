@@ -11,6 +11,7 @@ import rclpy
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 
+from ..control.gains import GainsKey
 from ..errors import MicrorobotError
 
 EXIT_CONFIG = 2
@@ -139,33 +140,37 @@ def declare_vector(
     return array
 
 
-def declare_gains_section(node: Node, keys: Sequence[tuple[str, int]]) -> dict[str, Any]:
+def declare_gains_section(node: Node, keys: Sequence[GainsKey]) -> dict[str, Any]:
     """Declare the gains-file parameters of this node's section (no defaults: they must come
-    from ``--params-file``) and return them as a mapping for
-    :func:`microrobot_control.control.gains.gains_from_dict`.
+    from ``--params-file``) and return them as a mapping for the section's validator.
 
-    ``keys`` lists (name, length) with length 0 for a scalar double, -1 for a bool, -2 for a
-    string.
+    ``keys`` are the section's :class:`~microrobot_control.control.gains.GainsKey` entries
+    (:func:`~microrobot_control.control.gains.section_keys`).
     """
     from rclpy.parameter import Parameter
 
+    types = {
+        "double": Parameter.Type.DOUBLE,
+        "doubles": Parameter.Type.DOUBLE_ARRAY,
+        "bool": Parameter.Type.BOOL,
+        "string": Parameter.Type.STRING,
+    }
     out: dict[str, Any] = {}
     missing = []
-    for name, length in keys:
-        kind = {0: Parameter.Type.DOUBLE, -1: Parameter.Type.BOOL, -2: Parameter.Type.STRING}.get(
-            length, Parameter.Type.DOUBLE_ARRAY
-        )
+    for key in keys:
         try:
             param = node.declare_parameter(
-                name, kind, ParameterDescriptor(description=f"gains file: {name}")
+                key.name,
+                types[key.kind],
+                ParameterDescriptor(description=f"gains file: {key.name}"),
             )
         except rclpy.exceptions.InvalidParameterTypeException as exc:
-            raise NodeConfigError(f"gains parameter {name}: wrong type ({exc})") from None
+            raise NodeConfigError(f"gains parameter {key.name}: wrong type ({exc})") from None
         value = param.value
         if value is None:
-            missing.append(name)
+            missing.append(key.name)
             continue
-        out[name] = list(value) if length > 0 else value
+        out[key.name] = list(value) if key.kind == "doubles" else value
     if missing:
         raise NodeConfigError(
             "no gains: missing parameters "
@@ -176,7 +181,12 @@ def declare_gains_section(node: Node, keys: Sequence[tuple[str, int]]) -> dict[s
 
 
 def verified_gains(
-    node: Node, what: str, keys, parse: Callable, checks_of: Callable, scenario_file: str
+    node: Node,
+    what: str,
+    keys: Sequence[GainsKey],
+    parse: Callable,
+    checks_of: Callable,
+    scenario_file: str,
 ) -> tuple[Any, Any]:
     """Declare this node's gains parameters, validate them with ``parse``, load the scenario
     and refuse (NodeConfigError) unless every check of ``checks_of(gains)`` holds."""
