@@ -350,3 +350,18 @@ def test_coil_currents_energy_and_temperature(tmp_path: Path, capsys) -> None:
     renamed = bags.CoilCurrents(recorded.stamp_ns, tuple(reversed(other.names)), recorded.current)
     with pytest.raises(BagError, match="not those of"):
         coil_summary(renamed, other)
+
+
+def test_the_running_contact_count_is_wall_metrics_rule() -> None:
+    """The plant node's ContactCounter and wall_metrics count the same contacts and time."""
+    from microrobot_control.experiments.metrics import ContactCounter, wall_metrics
+
+    rng = np.random.default_rng(5)
+    clearance = np.repeat(rng.choice([2e-6, 0.0, -1e-12, 5e-10], size=300), 3)
+    counter = ContactCounter(1e-5)
+    for c in clearance:
+        counter.add(float(c))
+    expected = wall_metrics(clearance, 1e-3)
+    assert counter.contacts == expected.wall_contacts > 0
+    assert counter.contact_steps * 1e-3 == pytest.approx(expected.contact_time_s)
+    assert counter.min_clearance == expected.min_clearance_m

@@ -153,3 +153,33 @@ def wall_metrics(
         contact_fraction=float(np.mean(touching)),
         contact_tolerance_m=float(contact_tolerance),
     )
+
+
+class ContactCounter:
+    """:func:`wall_metrics`' contact rule one sample at a time, for a loop that cannot keep the
+    whole clearance log (the plant node): a contact is a run of consecutive samples within
+    ``contact_tolerance`` of the wall.
+
+    Parameters
+    ----------
+    clearance0 : float
+        The clearance before the first sample [m] (counts for the minimum only).
+    contact_tolerance : float, keyword-only
+        [m]
+    """
+
+    def __init__(self, clearance0: float, *, contact_tolerance: float = CONTACT_TOLERANCE_M):
+        self.contact_tolerance = float(contact_tolerance)
+        self.min_clearance = float(clearance0)
+        self.contacts = 0
+        self.contact_steps = 0
+        self.touching = False
+
+    def add(self, clearance: float) -> None:
+        """One sample's clearance [m]."""
+        self.min_clearance = min(self.min_clearance, clearance)
+        touching = clearance <= self.contact_tolerance
+        if touching:
+            self.contact_steps += 1
+            self.contacts += 0 if self.touching else 1
+        self.touching = touching

@@ -55,7 +55,7 @@ from visualization_msgs.msg import MarkerArray
 from .. import interface, ros
 from ..config import config_path, load_robot, load_scenario
 from ..errors import MicrorobotError
-from ..experiments.metrics import CONTACT_TOLERANCE_M
+from ..experiments.metrics import ContactCounter
 from ..live.retry import RetryBackoff
 from ..live.telemetry import LoopTelemetry
 from ..ros.raw_messages import CdrTemplate
@@ -261,10 +261,7 @@ class PlantSimulator(ros.GraphNode, Node):
             )
         except ValueError as exc:  # the robot does not fit in the phantom where it starts
             raise ros.NodeConfigError(f"phantom_file: {exc}") from None
-        self.min_clearance = self.plant.clearance
-        self.contacts = 0
-        self.contact_steps = 0
-        self.touching = False
+        self.wall = ContactCounter(self.plant.clearance)
         self.signals = ScenarioSignals(sc, seed=None if seed < 0 else seed)
         self.block = 1000
         self.k = 0
@@ -371,12 +368,7 @@ class PlantSimulator(ros.GraphNode, Node):
 
     def _after_step(self) -> None:
         if self.phantom is not None:
-            self.min_clearance = min(self.min_clearance, self.plant.clearance)
-            touching = self.plant.clearance <= CONTACT_TOLERANCE_M
-            if touching:
-                self.contact_steps += 1
-                self.contacts += 0 if self.touching else 1
-            self.touching = touching
+            self.wall.add(self.plant.clearance)
 
     def graph_ready(self, now: float) -> bool:
         """Enough subscribers on measured_position, and ``start_delay`` since they matched."""
@@ -673,11 +665,11 @@ class PlantSimulator(ros.GraphNode, Node):
         if self.phantom is not None:
             values.update(
                 clearance_um=round(self.plant.clearance * 1e6, 3),
-                min_clearance_um=round(self.min_clearance * 1e6, 3),
-                wall_contacts=self.contacts,
-                contact_time_s=round(self.contact_steps * self.scenario.dt, 3),
+                min_clearance_um=round(self.wall.min_clearance * 1e6, 3),
+                wall_contacts=self.wall.contacts,
+                contact_time_s=round(self.wall.contact_steps * self.scenario.dt, 3),
             )
-            if self.touching:
+            if self.wall.touching:
                 level, message = ros.WARN, "robot against the vessel wall"
         self.latencies = []
         self.diag_pub.publish(ros.diagnostics_message(self, level, message, values))
