@@ -1175,10 +1175,10 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     assert gap.sum() > 50
     speed = np.linalg.norm(v[gap], axis=1)
     assert speed[-1] <= speed[0] + 1e-12
-    assert node.count["lost"] == 1 and node.count["reconnects"] == 1
+    assert node.session.count["lost"] == 1 and node.session.count["reconnects"] == 1
     # Back, the device was paused: the reference held until the (emulated) operator pressed
     # the engage button 0.5 s later, and it went on from where it was, without a jump.
-    assert node.count["re_engaged"] == 1
+    assert node.session.count["re_engaged"] == 1
     sequence = [st.message for st in states]
     seen = [m for k, m in enumerate(sequence) if k == 0 or m != sequence[k - 1]]
     assert seen[-4:] == ["ENABLED", "FAULT", "PAUSED", "ENABLED"], seen

@@ -68,6 +68,7 @@ from ..teleop.falcon import EmulatedFalcon, FalconDevice, FalconError, HomingSta
 from ..teleop.haptics import HapticGuidance, HapticSettings
 from ..teleop.joystick import BUTTON_MASK, CENTER_BUTTON, WorkspaceMapping
 from ..teleop.reference_filter import ReferenceFilter, bounds_from_force_limit
+from ..teleop.session import Engagement, OperatorSession
 from ..teleop.synthetic_operator import SyntheticOperator
 from ..world.vessel import load_phantom
 
@@ -406,31 +407,24 @@ class FalconJoystick(ros.GraphNode, Node):
         self.external_force: tuple[float, np.ndarray] | None = None
         self.robot_estimate: tuple[float, np.ndarray] | None = None
         self.device: FalconDevice | None = None
-        self.fault = ""
-        self.next_retry = 0.0
+        self.session = OperatorSession(
+            engage_button=self.engage_button, retry_period=self.retry_period
+        )
         self.started_wall = time.monotonic()
         self.unplugged_until: float | None = None
         self.force = np.zeros(3)
         self.last_grip: np.ndarray | None = None
-        self.engaged = False
-        self.paused = False  # back from a loss, until the operator re-engages
-        self.reconnected_at: float | None = None
-        self.re_engaged_at: float | None = None
         self.last_buttons = 0
         self._ref_cdr: CdrTemplate | None = None
         self.state_pub = self.publisher(DiagnosticStatus, interface.FALCON_STATE, ros.LATCHED_QOS)
         self.published_state = ""
         self.count = {
             "cycles": 0,
-            "lost": 0,
-            "reconnects": 0,
-            "re_engaged": 0,
             "held": 0,
             "overruns": 0,  # cycles that ran after one or more were missed
             "missed_cycles": 0,  # deadlines that passed without a cycle (a longer step)
         }
         self.rate_window = (time.monotonic(), 0)
-        self.ready = False
         self.grid: DeadlineGrid | None = None  # the loop's time base, once streaming
         # The host loop runs in a thread of its own on absolute deadlines, as a USB driver's
         # loop would: an rclpy wall timer at 1 ms reached about 920 Hz here. The executor keeps
@@ -468,10 +462,12 @@ class FalconJoystick(ros.GraphNode, Node):
         re-engaged (what an operator does: press until the system answers; a fixed 0.1 s press
         was missed when a loaded machine stalled the cycle through it)."""
         buttons = int(self.operator.buttons(t))
-        at = self.reconnected_at
+        at = self.session.reconnected_at
         if at is not None and self.emulated_engage_after > 0.0:
             now = time.monotonic()
-            answered = self.re_engaged_at is not None and now - self.re_engaged_at >= 0.1
+            answered = (
+                self.session.re_engaged_at is not None and now - self.session.re_engaged_at >= 0.1
+            )
             if now - at >= self.emulated_engage_after and not answered:
                 buttons |= self.engage_button
         return buttons
@@ -479,7 +475,7 @@ class FalconJoystick(ros.GraphNode, Node):
     def connect(self) -> None:
         """Open the device (and load the firmware if needed); on failure, retry later."""
         now = time.monotonic()
-        self.next_retry = now + self.retry_period
+        self.session.opening(now)
         if self.unplugged_until is not None and now < self.unplugged_until:
             self.lose("emulated device unplugged")
             return
@@ -502,28 +498,20 @@ class FalconJoystick(ros.GraphNode, Node):
                 device.close()
             self.lose(str(exc))
             return
-        if self.count["lost"]:
-            self.count["reconnects"] += 1
-            self.paused = True
-            self.reconnected_at = time.monotonic()
-            self.re_engaged_at = None
+        if self.session.connected(time.monotonic()):
             self.get_logger().info(
                 "Falcon reconnected: paused, the reference held until the operator presses "
                 f"the engage button (0x{self.engage_button:x})"
             )
         self.device = device
-        self.engaged = False
-        self.fault = ""
         self.guidance.reset()
 
     def lose(self, why: str) -> None:
         if self.device is not None:
             self.device.close()
             self.device = None
-        if why != self.fault:
-            self.count["lost"] += 1
+        if self.session.lost(why):
             self.get_logger().error(f"Falcon lost: {why}; holding the reference, retrying")
-        self.fault = why
 
     # -- inputs ----------------------------------------------------------------------------------
     def on_force(self, msg: WrenchStamped) -> None:
@@ -567,7 +555,7 @@ class FalconJoystick(ros.GraphNode, Node):
             return
         if self.wait_for_plant and not self.plant_seen:
             return
-        self.ready = True
+        self.session.start()
         # read again: the thread may have waited for the interpreter since ``now``
         self.started_wall = time.monotonic()
         self.grid = DeadlineGrid(
@@ -597,7 +585,7 @@ class FalconJoystick(ros.GraphNode, Node):
             self.lose("emulated device unplugged")
         stamp, dt = cycle.stamp_ns, cycle.elapsed_s
         if self.device is None:
-            if now >= self.next_retry:
+            if self.session.retry_due(now):
                 self.connect()
             self.hold(stamp, dt)
             return
@@ -616,24 +604,21 @@ class FalconJoystick(ros.GraphNode, Node):
             self.force = np.zeros(3)
             self.hold(stamp, dt)
             return
-        if not self.engaged:
-            if self.paused:
-                if not state.buttons & self.engage_button:
-                    self.force = np.zeros(3)
-                    self.hold(stamp, dt)
-                    return
-                # Re-engaged: the grip, wherever the operator holds it now, maps to where the
-                # reference came to rest; the filter goes on from its own state.
-                self.paused = False
-                self.count["re_engaged"] += 1
-                self.re_engaged_at = time.monotonic()
+        if not self.session.engaged:
+            step = self.session.engage(state.buttons, time.monotonic())
+            if step is Engagement.HOLD:
+                self.force = np.zeros(3)
+                self.hold(stamp, dt)
+                return
+            if step is Engagement.RE_ENGAGED:
+                # The grip, wherever the operator holds it now, maps to where the reference
+                # came to rest.
                 self.mapping.index(grip, self.filter.state[0])
                 self.get_logger().info("operator re-engaged")
             elif self.index_on_start:
                 self.mapping.index(grip, self.start_position)
             # The filter goes on from its own state (at rest at the start; after a loss,
             # wherever its hold has brought it): no jump in p_d' or p_d'' on re-engaging.
-            self.engaged = True
         target = self.mapping.update(grip, state.buttons)
         p, v, a = self.filter.step(target, dt)
         self.publish_reference(stamp, p, v, a)
@@ -730,13 +715,7 @@ class FalconJoystick(ros.GraphNode, Node):
         device = self.device
         homed = device is not None and device.homing is HomingState.HOMED
         busy = device is not None and not homed
-        if not self.ready:
-            return "DISABLED", homed, busy
-        if self.fault:
-            return "FAULT", homed, busy
-        if self.paused:
-            return "PAUSED", homed, busy
-        return "ENABLED", homed, busy
+        return self.session.operating_state(), homed, busy
 
     def publish_state(self, *, force: bool = False) -> None:
         state, homed, busy = self.operating_state()
@@ -767,7 +746,9 @@ class FalconJoystick(ros.GraphNode, Node):
         device = self.device  # once: the loop thread may drop it meanwhile
         homing = device.homing.value if device is not None else "no device"
         values = dict(
-            self.count,
+            cycles=self.count["cycles"],
+            **self.session.count,
+            **{k: v for k, v in self.count.items() if k != "cycles"},
             rate_hz=round(rate, 1),
             target_rate_hz=self.rate_hz,
             homing=homing,
@@ -775,11 +756,11 @@ class FalconJoystick(ros.GraphNode, Node):
             clutched=self.mapping.clutched,
             filter_limited_steps=self.filter.limited_steps,
         )
-        if not self.ready:
+        if not self.session.ready:
             level, message = ros.OK, "waiting for the graph"
-        elif self.fault:
-            level, message = ros.ERROR, f"device lost: {self.fault}"
-        elif self.paused:
+        elif self.session.fault:
+            level, message = ros.ERROR, f"device lost: {self.session.fault}"
+        elif self.session.paused:
             level, message = ros.WARN, "paused: press the engage button to go on"
         elif device is not None and device.homing is not HomingState.HOMED:
             level, message = ros.WARN, "homing: move the grip through its range"
