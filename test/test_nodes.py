@@ -513,6 +513,36 @@ def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -
     assert np.all(np.array(currents[4].effort) == 0.0)
 
 
+def test_coil_driver_shutdown_transition_zeroes_the_coils_for_good(graph: Graph) -> None:
+    """The lifecycle's shutdown (an armed driver, coils on): zero at once, bias included, the
+    process told to end, and no current after it; the process's exit does not zero again."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from sensor_msgs.msg import JointState
+
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
+    currents = graph.inbox(JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
+    graph.matched(command, measured)
+    armed(graph, driver)
+    where, u = np.array([1e-3, 1e-3, 2.5e-3]), np.array([0.01, -0.02, 0.03])
+    measured.publish(point_msg(40 * MS, where))
+    command.publish(vector_msg(40 * MS, u))
+    assert graph.spin_until(lambda: len(currents) == 1)
+    assert np.abs(currents[0].effort).max() > 0.1  # driving, the bias field on
+    assert driver.trigger_shutdown() == TransitionCallbackReturn.SUCCESS
+    assert graph.spin_until(lambda: len(currents) == 2)
+    assert np.all(np.array(currents[1].effort) == 0.0) and driver.done
+    measured.publish(point_msg(41 * MS, where))
+    command.publish(vector_msg(41 * MS, u))
+    graph.spin_for(0.3)
+    assert all(np.all(np.array(c.effort) == 0.0) for c in currents[1:])
+    before = len(currents)
+    driver.before_exit()
+    graph.spin_for(0.2)
+    assert len(currents) == before
+
+
 # ---------------------------------------------------------------------------------------------
 # observer
 

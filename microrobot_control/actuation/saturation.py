@@ -1,7 +1,7 @@
 """The force limit of the actuation stage: a gradient held to u_max (no rclpy).
 
-The coil driver applies it to every command; the in-process simulation's ``clip`` is the
-same rule per axis (``kernels.issue_command``).
+The coil driver applies it to every command; the in-process simulation applies the same
+rule, either policy, in ``kernels.issue_command`` (tested bit for bit against this one).
 """
 
 from __future__ import annotations

@@ -224,6 +224,7 @@ class CoilDriver(ros.GraphNode, LifecycleNode):
         self.answers = StepAnswers()  # lock-step
         self.level = ArmingLevel(ramp_time)
         self.ramp_pending = False
+        self.stopped = False  # before_exit has zeroed the coils
         self.seen_other_graph = ""
         self.active = False
         self.armed_gid: tuple[int, ...] | None = None
@@ -343,10 +344,14 @@ class CoilDriver(ros.GraphNode, LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
-        # The lifecycle's shutdown transition (from any primary state): disarmed, and the
-        # coils left at zero at once, as when the process exits.
+        # The lifecycle's shutdown transition (from any primary state): the node is finalized
+        # and never drives again. Disarmed with the level at zero at once (no bias left to
+        # ramp), the coils zeroed as when the process exits, and the process ends.
         self.active = False
+        self.ramp_pending = False
+        self.level.jump(0.0)
         self.before_exit()
+        self.done = True
         return TransitionCallbackReturn.SUCCESS
 
     def arm(self) -> str:
@@ -680,7 +685,11 @@ class CoilDriver(ros.GraphNode, LifecycleNode):
     def before_exit(self) -> None:
         """Leave the coils at zero: the last word of the driver is a zero gradient. In
         lock-step it is stamped 1 ns after the last step answered: after everything it
-        follows, and never a step's stamp, so never taken for a step's answer."""
+        follows, and never a step's stamp, so never taken for a step's answer. Once: a
+        shutdown transition says it, and the process's exit does not say it again."""
+        if self.stopped:
+            return
+        self.stopped = True
         if self.lockstep:
             stamp = self.last_stamp + 1 if self.last_stamp is not None else 1
         else:

@@ -498,12 +498,12 @@ class FalconJoystick(ros.GraphNode, Node):
                 device.close()
             self.lose(str(exc))
             return
+        self.device = device  # first: the diagnostics never see the fault cleared, no device
         if self.session.connected(time.monotonic()):
             self.get_logger().info(
                 "Falcon reconnected: paused, the reference held until the operator presses "
                 f"the engage button (0x{self.engage_button:x})"
             )
-        self.device = device
         self.guidance.reset()
 
     def lose(self, why: str) -> None:

@@ -30,8 +30,8 @@ from .security import security_check
 def make_executor(*, context: Any = None):
     """The executor of every node, chosen by ``MICROROBOT_EXECUTOR``: ``lean`` (default,
     :class:`~microrobot_control.ros.executor.LeanExecutor`), ``single`` (rclpy's
-    SingleThreadedExecutor) or ``events`` (rclpy's experimental EventsExecutor). The README's
-    performance table has the measured difference."""
+    SingleThreadedExecutor) or ``events`` (rclpy's experimental EventsExecutor). docs/nodes.md
+    (Executor) has the measured difference."""
     kind = os.environ.get("MICROROBOT_EXECUTOR", "lean")
     if kind == "lean":
         return LeanExecutor(context=context)
