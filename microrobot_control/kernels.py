@@ -442,7 +442,7 @@ def issue_command(
     applied, from ``t_act``) and the robot's (ring 0, as applied, from ``t_truth``). Returns 1
     if it saturated, 0 if not, -1 if a timeline was full."""
     any_sat = False
-    peak = max(abs(u[0]), abs(u[1]), abs(u[2]))
+    peak = max(abs(u[0]), abs(u[1]), abs(u[2])) if scale_limit else 0.0
     for i in range(3):
         if not scale_limit:
             applied[i] = min(max(u[i], -u_limit), u_limit)

@@ -175,3 +175,23 @@ def _decode_every_message(bag: Path) -> dict[str, int]:
 def decode_every_message() -> Callable[[Path], dict[str, int]]:
     """:func:`_decode_every_message`: a recorded bag, read by the ecosystem's own tools."""
     return _decode_every_message
+
+
+@pytest.fixture
+def assert_declares_nodes_yaml() -> Callable[[Any, str], None]:
+    """The check below, for a test to call on the node it built."""
+    return _assert_declares_nodes_yaml
+
+
+def _assert_declares_nodes_yaml(node: Any, name: str) -> None:
+    """Every key of config/nodes.yaml's section ``name`` is a parameter ``node`` declares, of
+    the file's type: rclpy ignores a parameter-file entry no node declares, so a misspelt key
+    would pass silently."""
+    from rclpy.parameter import Parameter
+
+    shipped = yaml.safe_load((REPO / "config" / "nodes.yaml").read_text())[name]["ros__parameters"]
+    undeclared = sorted(k for k in shipped if not node.has_parameter(k))
+    assert not undeclared, f"config/nodes.yaml {name}: not declared by the node: {undeclared}"
+    for key, value in shipped.items():
+        given, declared = Parameter(key, value=value).type_, node.get_parameter(key).type_
+        assert given == declared, f"config/nodes.yaml {name}.{key}: {given} for {declared}"

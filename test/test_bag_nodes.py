@@ -507,18 +507,14 @@ def test_recorder_process_closes_the_bag_on_sigint(tmp_path: Path) -> None:
     assert session.counts["/ground_truth"] == 0
 
 
-def test_every_bag_player_parameter_of_nodes_yaml_is_declared(ctx) -> None:
+def test_every_bag_player_parameter_of_nodes_yaml_is_declared(
+    ctx, assert_declares_nodes_yaml
+) -> None:
     """config/nodes.yaml's bag_player section names parameters the player declares, with
     their types (rclpy would ignore a misspelt one)."""
-    shipped = yaml.safe_load((REPO / "config" / "nodes.yaml").read_text())["bag_player"][
-        "ros__parameters"
-    ]
     bag = REPO / "bags" / "synthetic_reference_60s"
     player = BagPlayer(context=ctx, parameter_overrides=[Parameter("bag", value=str(bag))])
     try:
-        undeclared = sorted(k for k in shipped if not player.has_parameter(k))
-        assert not undeclared, f"config/nodes.yaml bag_player: not declared: {undeclared}"
-        for key, value in shipped.items():
-            assert Parameter(key, value=value).type_ == player.get_parameter(key).type_, key
+        assert_declares_nodes_yaml(player, "bag_player")
     finally:
         player.destroy_node()

@@ -1242,7 +1242,9 @@ def test_falcon_joystick_without_firmware_file_for_a_real_device(graph: Graph, t
 
 
 @pytest.mark.parametrize("name", ["plant_simulator", "observer", "controller", "coil_driver"])
-def test_every_parameter_of_nodes_yaml_is_declared_by_its_node(graph: Graph, name: str) -> None:
+def test_every_parameter_of_nodes_yaml_is_declared_by_its_node(
+    graph: Graph, name: str, assert_declares_nodes_yaml
+) -> None:
     """rclpy ignores a parameter-file entry that no node declares, so a misspelt key in
     config/nodes.yaml would pass silently: each must be one its node declares, of its type."""
     build = {
@@ -1253,11 +1255,4 @@ def test_every_parameter_of_nodes_yaml_is_declared_by_its_node(graph: Graph, nam
             context=graph.ctx, parameter_overrides=[SIM_TIME, GRADIENT_ONLY]
         ),
     }
-    node = graph.add(build[name]())
-    shipped = section(REPO / "config" / "nodes.yaml", name)
-    undeclared = sorted(k for k in shipped if not node.has_parameter(k))
-    assert not undeclared, f"config/nodes.yaml {name}: not declared by the node: {undeclared}"
-    for key, value in shipped.items():
-        declared = node.get_parameter(key).type_
-        given = Parameter(key, value=value).type_
-        assert given == declared, f"config/nodes.yaml {name}.{key}: {given} for {declared}"
+    assert_declares_nodes_yaml(graph.add(build[name]()), name)

@@ -746,9 +746,8 @@ class FalconJoystick(ros.GraphNode, Node):
         device = self.device  # once: the loop thread may drop it meanwhile
         homing = device.homing.value if device is not None else "no device"
         values = dict(
-            cycles=self.count["cycles"],
+            self.count,
             **self.session.count,
-            **{k: v for k, v in self.count.items() if k != "cycles"},
             rate_hz=round(rate, 1),
             target_rate_hz=self.rate_hz,
             homing=homing,
