@@ -22,13 +22,33 @@ from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from std_srvs.srv import Trigger
 
+#: How long one request waits for its answer before it is sent again [s]. Fast DDS drops a
+#: service's response when the client's reader has not matched yet ("failed to send response
+#: (timeout)" in the server's log): a clean-clone run's arming waited its whole 60 s for an
+#: answer dropped so. Sent again once discovery has completed, a request is answered in
+#: milliseconds (the round trip here is under 2 ms at p99); 1 s leaves a loaded machine's
+#: stalls room before a second copy goes out.
+ATTEMPT_S = 1.0
 
-def _call(node, client, request, deadline: float):
+
+def _call(node, client, request, deadline: float, *, again: bool = True):
+    """The answer to ``request``, or None if none came by ``deadline`` (monotonic [s]).
+
+    With ``again`` (requests that may be repeated: reading the state, a reset) the request is
+    sent again every ``ATTEMPT_S`` without an answer. Without, one attempt of ``ATTEMPT_S``:
+    the caller finds out from the state what happened to it.
+    """
     if not client.wait_for_service(timeout_sec=max(deadline - time.monotonic(), 0.0)):
         return None
-    future = client.call_async(request)
-    rclpy.spin_until_future_complete(node, future, timeout_sec=max(deadline - time.monotonic(), 0))
-    return future.result() if future.done() else None
+    while True:
+        future = client.call_async(request)
+        wait = min(ATTEMPT_S, max(deadline - time.monotonic(), 0.0))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=wait)
+        if future.done():
+            return future.result()
+        client.remove_pending_request(future)
+        if not again or time.monotonic() >= deadline:
+            return None
 
 
 def _state(node, target: str, deadline: float) -> int | None:
@@ -38,10 +58,12 @@ def _state(node, target: str, deadline: float) -> int | None:
 
 
 def _transition(node, target: str, transition: int, deadline: float) -> bool | None:
+    """True or False as the node answered, None without an answer (read the state again: a
+    transition is not sent twice on a guess)."""
     client = node.create_client(ChangeState, f"{target}/change_state")
     request = ChangeState.Request()
     request.transition.id = transition
-    result = _call(node, client, request, deadline)
+    result = _call(node, client, request, deadline, again=False)
     return None if result is None else bool(result.success)
 
 
@@ -67,17 +89,33 @@ def activate(node, target: str, deadline: float) -> str:
         if state == State.PRIMARY_STATE_ACTIVE:
             return ""
         if state == State.PRIMARY_STATE_UNCONFIGURED:
-            if not _transition(node, target, Transition.TRANSITION_CONFIGURE, deadline):
+            done = _transition(node, target, Transition.TRANSITION_CONFIGURE, deadline)
+            if done is False:
                 return f"{target} refused to configure"
-            continue
+            continue  # configured, or no answer: the state says which
         if state == State.PRIMARY_STATE_INACTIVE:
-            if _transition(node, target, Transition.TRANSITION_ACTIVATE, deadline):
+            done = _transition(node, target, Transition.TRANSITION_ACTIVATE, deadline)
+            if done:
                 return ""
             if time.monotonic() >= deadline:
                 return f"{target} refused to arm (its log says why)"
-            time.sleep(0.2)  # refused: not yet exactly one controller in sight
+            if done is False:
+                time.sleep(0.2)  # refused: not yet exactly one controller in sight
             continue
         return f"{target} is in lifecycle state {state}, cannot activate"
+
+
+def deactivate(node, target: str, deadline: float) -> str:
+    """'' when ``target`` is no longer active (it ramps down), else why not."""
+    while True:
+        state = _state(node, target, deadline)
+        if state is None:
+            return f"no lifecycle node {target} answered"
+        if state != State.PRIMARY_STATE_ACTIVE:
+            return ""
+        done = _transition(node, target, Transition.TRANSITION_DEACTIVATE, deadline)
+        if done is False or time.monotonic() >= deadline:
+            return f"{target} did not deactivate"
 
 
 def main(args: list[str] | None = None) -> int:
@@ -95,8 +133,7 @@ def main(args: list[str] | None = None) -> int:
         if opts.command == "activate":
             why = activate(node, opts.node, deadline)
         elif opts.command == "deactivate":
-            done = _transition(node, opts.node, Transition.TRANSITION_DEACTIVATE, deadline)
-            why = "" if done else f"{opts.node} did not deactivate"
+            why = deactivate(node, opts.node, deadline)
         elif opts.command == "state":
             state = _state(node, opts.node, deadline)
             why = "" if state is not None else f"no lifecycle node {opts.node} answered"
