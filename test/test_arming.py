@@ -20,10 +20,10 @@ def context(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 200)))
-    # the global context: the tool spins with rclpy.spin_until_future_complete, as in main()
-    rclpy.init()
-    yield rclpy.get_default_context()
-    rclpy.try_shutdown()
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
 
 
 def test_an_unanswered_request_is_sent_again_and_the_answer_taken(context) -> None:

@@ -20,6 +20,7 @@ import time
 import rclpy
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import Trigger
 
 #: How long one request waits for its answer before it is sent again [s]. Fast DDS drops a
@@ -40,15 +41,19 @@ def _call(node, client, request, deadline: float, *, again: bool = True):
     """
     if not client.wait_for_service(timeout_sec=max(deadline - time.monotonic(), 0.0)):
         return None
-    while True:
-        future = client.call_async(request)
-        wait = min(ATTEMPT_S, max(deadline - time.monotonic(), 0.0))
-        rclpy.spin_until_future_complete(node, future, timeout_sec=wait)
-        if future.done():
-            return future.result()
-        client.remove_pending_request(future)
-        if not again or time.monotonic() >= deadline:
-            return None
+    executor = SingleThreadedExecutor(context=node.context)  # the node's own context
+    try:
+        while True:
+            future = client.call_async(request)
+            wait = min(ATTEMPT_S, max(deadline - time.monotonic(), 0.0))
+            rclpy.spin_until_future_complete(node, future, executor=executor, timeout_sec=wait)
+            if future.done():
+                return future.result()
+            client.remove_pending_request(future)
+            if not again or time.monotonic() >= deadline:
+                return None
+    finally:
+        executor.shutdown()
 
 
 def _state(node, target: str, deadline: float) -> int | None:
