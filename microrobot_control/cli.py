@@ -401,6 +401,12 @@ def cmd_compare(args) -> int:
     return run_compare(args)
 
 
+def cmd_h2_reference(args) -> int:
+    from .experiments.h2_reference import cmd_h2_reference as run_h2_reference
+
+    return run_h2_reference(args)
+
+
 def cmd_montecarlo(args) -> int:
     from .experiments.montecarlo import cmd_montecarlo as run_montecarlo
 
@@ -562,8 +568,44 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_args(p)
     p.add_argument("--seed", type=int, default=0, help="seed of D and of the noise (default 0)")
     p.add_argument("--json", default=None, help="write the metrics as JSON to this file")
-    p.add_argument("--out", default=None, help="folder for the two PNG figures")
+    p.add_argument(
+        "--out", default=None, help="folder for the PNG figures (with --montecarlo: one)"
+    )
+    g = p.add_argument_group("robustness campaign")
+    g.add_argument(
+        "--montecarlo",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run every controller on N perturbed cases (and their nominal runs) instead",
+    )
+    g.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    g.add_argument(
+        "--range",
+        action="append",
+        default=None,
+        metavar="AXIS=LOW:HIGH",
+        help="a perturbation's range (repeatable; axes and defaults in docs/robustness.md)",
+    )
+    g.add_argument(
+        "--design",
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="an LMI design file run as one more controller (repeatable)",
+    )
+    g.add_argument(
+        "--all-cases",
+        action="store_true",
+        help="keep the draws beyond the coils' authority instead of drawing them again",
+    )
     p.set_defaults(func=cmd_compare)
+
+    from .experiments.h2_reference import add_arguments as add_h2_arguments
+
+    p = sub.add_parser("h2-reference", help="3D LQG references beside the certified design")
+    add_h2_arguments(p)
+    p.set_defaults(func=cmd_h2_reference)
 
     from .experiments.montecarlo import add_arguments as add_montecarlo_arguments
 

@@ -515,6 +515,110 @@ def reference_at(t, dt_ns, p_d, v_d, a_d, p_out, v_out, a_out):
             a_out[i] = (1.0 - w) * a_d[k, i] + w * a_d[k + 1, i]
 
 
+# The two baselines of the comparison (microrobot_control.experiments.compare): one axis each.
+# PID parameters and state, packed for the kernels (see pid_step).
+PID_KP, PID_KI, PID_KD, PID_TF, PID_A, PID_B, PID_G, PID_UMAX = range(8)
+PID_PARAMS = 8
+PID_INTEGRAL, PID_D, PID_E_PREV, PID_HAS_PREV = range(4)
+PID_STATE = 4
+# GPC state (see gpc_step): y(t), y(t-1), y(t-2), du(t-1), du(t-2), u(t-1).
+GPC_Y0, GPC_Y1, GPC_Y2, GPC_DU1, GPC_DU2, GPC_U = range(6)
+GPC_STATE = 6
+
+
+def pid_step(params, state, y, p_d, v_d, a_d, h, h_integral, out):
+    """One PID update on a measurement ``y`` [m] taken ``h`` [s] after the one before.
+
+    ``params`` (PID_PARAMS,): Kp [1/s^2], Ki [1/s^3], Kd [1/s], Tf [s], a [1/s],
+    b [(m/s^2)/(T/m)], the gravity fed forward g [m/s^2], u_max [T/m]. ``state`` (PID_STATE,)
+    is advanced in place: the integral of e [m s], the filtered derivative [m/s], the last e [m]
+    and whether there is one. ``u_bar = -(Kp e + Ki integral + Kd d)`` with ``e = y - p_d`` and
+    ``d`` the derivative of e through ``1 / (Tf s + 1)`` (backward Euler over ``h``);
+    ``u = (u_bar + a v_d + a_d - g) / b`` clipped to ``+/- u_max``; the integral advances by
+    ``e h_integral`` unless that would deepen the saturation (conditional integration).
+    ``out`` (2,) receives the requested and the applied gradient [T/m].
+    """
+    e = y - p_d
+    if state[PID_HAS_PREV] != 0.0:
+        state[PID_D] = (params[PID_TF] * state[PID_D] + (e - state[PID_E_PREV])) / (
+            params[PID_TF] + h
+        )
+    state[PID_E_PREV] = e
+    state[PID_HAS_PREV] = 1.0
+    u_bar = -(
+        params[PID_KP] * e + params[PID_KI] * state[PID_INTEGRAL] + params[PID_KD] * state[PID_D]
+    )
+    u = (u_bar + params[PID_A] * v_d + a_d - params[PID_G]) / params[PID_B]
+    u_max = params[PID_UMAX]
+    applied = u_max if u > u_max else (-u_max if u < -u_max else u)
+    step = e * h_integral
+    if not (applied != u and -params[PID_KI] * step * u > 0.0):
+        state[PID_INTEGRAL] += step
+    out[0] = u
+    out[1] = applied
+
+
+def gpc_step(gain, gain_f, state, y, future_reference, u_max, out):
+    """One GPC period (:class:`microrobot_control.experiments.compare.GPC`) on ``y`` [m].
+
+    ``gain`` (N2 - N1 + 1,) is the first row of ``(G^T G + rho I)^-1 G^T``, ``gain_f`` (4,)
+    that row times the free-response map of ``[y(t), y(t-1), y(t-2), du(t-1)]``;
+    ``future_reference`` the reference ``r(t+N1..t+N2)`` [m]. ``state`` (GPC_STATE,) is
+    advanced in place; the increment remembered is the one applied within ``+/- u_max``.
+    ``out`` (2,) receives the requested and the applied gradient [T/m].
+    """
+    state[GPC_Y2] = state[GPC_Y1]
+    state[GPC_Y1] = state[GPC_Y0]
+    state[GPC_Y0] = y
+    du = 0.0
+    for j in range(gain.shape[0]):
+        du += gain[j] * future_reference[j]
+    du -= (
+        gain_f[0] * state[GPC_Y0]
+        + gain_f[1] * state[GPC_Y1]
+        + gain_f[2] * state[GPC_Y2]
+        + gain_f[3] * state[GPC_DU1]
+    )
+    requested = state[GPC_U] + du
+    applied = u_max if requested > u_max else (-u_max if requested < -u_max else requested)
+    state[GPC_DU2] = state[GPC_DU1]
+    state[GPC_DU1] = applied - state[GPC_U]
+    state[GPC_U] = applied
+    out[0] = requested
+    out[1] = applied
+
+
+def gpc_predict(A_tilde, B, state):
+    """The GPC model's one-step prediction ``y(t+1)`` [m] from ``state``, without noise: what
+    the controller takes as the measurement of a frame that never came."""
+    return (
+        -A_tilde[1] * state[GPC_Y0]
+        - A_tilde[2] * state[GPC_Y1]
+        - A_tilde[3] * state[GPC_Y2]
+        + B[0] * state[GPC_DU1]
+        + B[1] * state[GPC_DU2]
+    )
+
+
+def tracking_sums(x, p_d, k, first, last, summary):
+    """Add step ``k``'s tracking error ``x[:, 0] - p_d[k]`` to the running ``summary``: per
+    axis and 3D squared sums from step ``first``, over the last window from ``last``, peaks."""
+    e2 = 0.0
+    for i in range(3):
+        e = x[i, 0] - p_d[k, i]
+        if k >= first:
+            summary[SUM_EX2 + i] += e * e
+        e2 += e * e
+    if e2 > summary[MAX_E2_ALL]:
+        summary[MAX_E2_ALL] = e2
+    if k >= first:
+        summary[SUM_E2] += e2
+        if e2 > summary[MAX_E2]:
+            summary[MAX_E2] = e2
+    if k >= last:
+        summary[SUM_E2_LAST] += e2
+
+
 def _closed_loop(
     plant_a,
     plant_b,
@@ -830,20 +934,7 @@ def _closed_loop(
                 log_xh[k, i, 1] = xh[i, 1]
                 log_u[k, i] = acting[i]
             log_sat[k] = last_sat
-        e2 = 0.0
-        for i in range(3):
-            e = x[i, 0] - p_d[k, i]
-            if k >= first:
-                summary[SUM_EX2 + i] += e * e
-            e2 += e * e
-        if e2 > summary[MAX_E2_ALL]:
-            summary[MAX_E2_ALL] = e2
-        if k >= first:
-            summary[SUM_E2] += e2
-            if e2 > summary[MAX_E2]:
-                summary[MAX_E2] = e2
-        if k >= last:
-            summary[SUM_E2_LAST] += e2
+        tracking_sums_c(x, p_d, k, first, last, summary)
         # the robot over the step, the disturbance held, the gradient as it switches
         for i in range(3):
             base[i] = w[k, i]
@@ -885,6 +976,185 @@ def _closed_loop(
     return 0
 
 
+def _baseline_loop(
+    plant_a,
+    plant_b,
+    x,
+    use_gpc,
+    pid_params,
+    pid_state,
+    gpc_gain,
+    gpc_gain_f,
+    gpc_A_tilde,
+    gpc_B,
+    gpc_n1,
+    gpc_state,
+    u_max,
+    u_limit,
+    frame_ns,
+    latency_ns,
+    max_gap_ns,
+    coast_ns,
+    p_d,
+    p_d_x,
+    v_d_x,
+    a_d_x,
+    w,
+    noise,
+    dt_ns,
+    exposure_step,
+    delivered,
+    act_ns,
+    first,
+    last,
+    timelines_switch,
+    timelines_deadline,
+    timelines_value,
+    timelines_state,
+    summary,
+):
+    """The loop of :func:`_closed_loop` (no vessel) with a baseline of the comparison, PID
+    (:func:`pid_step`) or, with ``use_gpc``, GPC (:func:`gpc_step`, its input bound
+    ``u_max``), on the x axis; y and z get no command. The robot, the frames and the actuation
+    are the same: the command of frame f acts from ``act_ns[f]`` until the next one or its
+    deadline (exposure plus ``coast_ns``), within ``u_limit``, counted in ``summary`` by
+    :func:`issue_command`.
+
+    At a delivered frame the baseline takes the measurement at the exposure and the reference
+    where its command will act (the exposure plus ``latency_ns``: GPC its window
+    ``r(t+N1..t+N2)`` from the sample there, PID the feed-forward there); PID differentiates over
+    the interval that really passed and integrates over at most one frame period. After more
+    than ``max_gap_ns`` without a frame it restarts (PID without its last error, GPC at rest at
+    the measurement: the coils were at zero). At a frame that never came, within the coast time
+    of the last one, GPC steps on its own model's prediction; PID leaves its command acting.
+    ``p_d`` (n, 3) is the reference of the error sums; ``p_d_x``, ``v_d_x``, ``a_d_x`` the x
+    axis sampled at every step and beyond the end (GPC's horizon). Returns 0, or 1 if a
+    timeline overflowed.
+    """
+    n = p_d.shape[0]
+    nf = exposure_step.shape[0]
+    n_ref = p_d_x.shape[0]
+    window = gpc_gain.shape[0]
+    base = np.zeros(3)
+    u = np.zeros(3)
+    sat = np.zeros(3, dtype=np.bool_)
+    applied = np.zeros(3)
+    out = np.zeros(2)
+    scratch_u = np.zeros(3)
+    scratch_acc = np.zeros(3)
+    for j in range(3):
+        timelines_state[j, 0] = 0
+        timelines_state[j, 1] = 0
+    for j in range(SUMMARY_SIZE):
+        summary[j] = 0.0
+    summary[MIN_CLEARANCE] = np.nan
+    t_meas = -1
+    f = 0
+    for k in range(n):
+        t0 = k * dt_ns
+        while f < nf and exposure_step[f] < k:
+            f += 1
+        frame = f < nf and exposure_step[f] == k
+        issued = False
+        deadline = 0
+        t_act = t0 + latency_ns
+        ka = t_act // dt_ns
+        if ka + gpc_n1 + window > n_ref:
+            ka = n_ref - gpc_n1 - window
+        if frame and delivered[f]:
+            y = x[0, 0] + noise[k, 0]
+            gap = frame_ns if t_meas < 0 else t0 - t_meas
+            if use_gpc:
+                if t_meas >= 0 and gap > max_gap_ns:
+                    for j in range(GPC_STATE):
+                        gpc_state[j] = 0.0
+                    gpc_state[GPC_Y0] = y
+                    gpc_state[GPC_Y1] = y
+                gpc_step_c(
+                    gpc_gain,
+                    gpc_gain_f,
+                    gpc_state,
+                    y,
+                    p_d_x[ka + gpc_n1 : ka + gpc_n1 + window],
+                    u_max,
+                    out,
+                )
+            else:
+                if gap > max_gap_ns:
+                    pid_state[PID_HAS_PREV] = 0.0
+                span = gap if gap < frame_ns else frame_ns
+                kf = ka if ka < n_ref else n_ref - 1
+                pid_step_c(
+                    pid_params,
+                    pid_state,
+                    y,
+                    p_d_x[k],
+                    v_d_x[kf],
+                    a_d_x[kf],
+                    gap * 1e-9,
+                    span * 1e-9,
+                    out,
+                )
+            t_meas = t0
+            issued = True
+            deadline = t0 + coast_ns
+        elif frame and use_gpc and t_meas >= 0 and t0 - t_meas < coast_ns:
+            y = gpc_predict_c(gpc_A_tilde, gpc_B, gpc_state)
+            gpc_step_c(
+                gpc_gain,
+                gpc_gain_f,
+                gpc_state,
+                y,
+                p_d_x[ka + gpc_n1 : ka + gpc_n1 + window],
+                u_max,
+                out,
+            )
+            issued = True
+            deadline = t_meas + coast_ns
+            summary[COAST_COMMANDS] += 1.0
+        if issued:
+            u[0] = out[1]
+            sat[0] = out[0] != out[1]
+            for j in range(3):
+                timeline_prune_c(timelines_switch[j], timelines_state[j], t0)
+            status = issue_command_c(
+                u,
+                sat,
+                u_limit,
+                False,
+                applied,
+                summary,
+                timelines_switch,
+                timelines_deadline,
+                timelines_value,
+                timelines_state,
+                t_act,
+                act_ns[f],
+                deadline,
+            )
+            if status < 0:
+                return 1
+        tracking_sums_c(x, p_d, k, first, last, summary)
+        for i in range(3):
+            base[i] = w[k, i]
+        timeline_prune_c(timelines_switch[0], timelines_state[0], t0)
+        timeline_propagate_c(
+            timelines_switch[0],
+            timelines_deadline[0],
+            timelines_value[0],
+            timelines_state[0],
+            x,
+            plant_a,
+            plant_b,
+            base,
+            t0,
+            t0 + dt_ns,
+            scratch_u,
+            scratch_acc,
+        )
+    return 0
+
+
 observer_step_c = _compiled(observer_step)
 controller_step_c = _compiled(controller_step)
 plant_step_c = _compiled(plant_step)
@@ -901,4 +1171,9 @@ timeline_at_c = _compiled(timeline_at)
 timeline_propagate_c = _compiled(timeline_propagate)
 reference_at_c = _compiled(reference_at)
 issue_command_c = _compiled(issue_command)
+tracking_sums_c = _compiled(tracking_sums)
+pid_step_c = _compiled(pid_step)
+gpc_step_c = _compiled(gpc_step)
+gpc_predict_c = _compiled(gpc_predict)
 closed_loop = _compiled(_closed_loop)
+baseline_loop = _compiled(_baseline_loop)

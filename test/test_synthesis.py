@@ -249,3 +249,54 @@ def test_design_controller_si_mapping(robot, settings):
     assert float(ctl.K @ ctl.Xc @ ctl.K) <= 15.0**2 * (1.0 + 1e-6)
     assert ctl.lambda_ == 2.0
     assert not ctl.minimized
+
+
+# ---------------------------------------------------------------------------------------------
+# Analysis of a given gain (certificates for gains made another way, e.g. an LQR)
+
+
+def test_analysing_the_designs_own_gain_finds_at_most_its_lambda(default_gains):
+    from microrobot_control.control.synthesis import analyse_controller
+
+    ax = default_gains.axes[0]
+    found = analyse_controller(
+        default_gains.a, ax.K, Cz=ax.Cz, X0=ax.X0, u_bar_max=ax.u_bar_max, alpha=ax.alpha
+    )
+    np.testing.assert_array_equal(found.K, ax.K)
+    # the design's Xc is one feasible point of this analysis, so the least lambda is no larger
+    assert found.lambda_ <= ax.lambda_ * (1.0 + 1e-6)
+    assert found.lambda_ > 0.5 * ax.lambda_
+
+
+def test_analysis_refuses_a_decay_the_gain_does_not_have(default_gains):
+    from microrobot_control.control.synthesis import analyse_controller
+
+    ax = default_gains.axes[0]
+    A, B, _ = error_model(default_gains.a)
+    slowest = -np.linalg.eigvals(A - B @ ax.K.reshape(1, 3)).real.max()
+    with pytest.raises(SynthesisError, match="for the given gain"):
+        analyse_controller(
+            default_gains.a,
+            ax.K,
+            Cz=ax.Cz,
+            X0=ax.X0,
+            u_bar_max=ax.u_bar_max,
+            alpha=1.1 * slowest,
+        )
+
+
+def test_observer_analysis(default_gains):
+    from microrobot_control.control.certificates import observer_checks
+    from microrobot_control.control.synthesis import analyse_observer
+
+    ax = default_gains.axes[0]
+    # the design places its poles on -mu/2 exactly: certify a decay a hair slower
+    mu = 0.99 * ax.mu
+    Po = analyse_observer(default_gains.a, ax.L, mu=mu)
+    checked = dataclasses.replace(ax, Po=Po, mu=mu)
+    assert all(c.ok for c in observer_checks("x", checked, default_gains.a, 1e-3))
+    A, _, C = plant_model(default_gains.a)
+    slowest = -np.linalg.eigvals(A - ax.L.reshape(2, 1) @ C).real.max()
+    for too_fast in (ax.mu, 2.2 * slowest):  # on the line, and beyond it
+        with pytest.raises(SynthesisError, match="left of -mu/2"):
+            analyse_observer(default_gains.a, ax.L, mu=too_fast)

@@ -189,6 +189,7 @@ def _controller_problem(
     pole_limit: float | None,
     scaling: Scaling,
     margin: float,
+    gain: np.ndarray | None = None,
 ):
     A, B, E = error_model(a)
     S = scaling.controller_state()
@@ -203,7 +204,10 @@ def _controller_problem(
     lambda_scale = np.sqrt(scaling.t_s) * scaling.acc_s
 
     Xc = cp.Variable((3, 3), symmetric=True, name="Xc")
-    Mc = cp.Variable((1, 3), name="Mc")
+    if gain is None:
+        Mc = cp.Variable((1, 3), name="Mc")
+    else:  # analysis of a given K: Mc = K Xc is affine in Xc (scaled: K_s = K S^-1 / acc_s)
+        Mc = (np.asarray(gain, dtype=float).reshape(1, 3) @ Si / scaling.acc_s) @ Xc
     gamma = cp.Variable(name="lambda_sq") if lambda_ is None else (lambda_ * lambda_scale) ** 2
     AX = As @ Xc - Bs @ Mc
     lmi38 = cp.bmat(
@@ -331,6 +335,86 @@ def design_controller(
         u_bar_max=float(u_bar_max),
         alpha=float(alpha),
         minimized=lambda_ is None,
+        solve_time=solve_time,
+    )
+
+
+def analyse_observer(a: float, L: np.ndarray, *, mu: float) -> np.ndarray:
+    """Theorem 1's certificate for a *given* observer gain ``L`` (2,): ``Po`` with LMI 25,
+    ``(A - L C)^T Po + Po (A - L C) + mu Po < 0``.
+
+    It is the Lyapunov solution of ``(A - L C + mu/2 I)^T Po + Po (A - L C + mu/2 I) = -I``,
+    positive definite exactly when every pole of ``A - L C`` lies left of ``-mu / 2``
+    (SynthesisError otherwise, also on that line to within 1e-6 of the poles' size), scaled to
+    a largest entry of 1.
+    """
+    from scipy.linalg import solve_continuous_lyapunov
+
+    A, _, C = plant_model(a)
+    closed = A - np.asarray(L, dtype=float).reshape(2, 1) @ C
+    shifted = closed + 0.5 * mu * np.eye(2)
+    # strictly, with a margin relative to the poles: on the edge the Lyapunov solution is not
+    # a certificate but rounding
+    if np.linalg.eigvals(shifted).real.max() >= -1e-6 * np.abs(np.linalg.eigvals(closed)).max():
+        raise SynthesisError(f"observer: a pole of A - L C is not left of -mu/2 = {-mu / 2:g}")
+    Po = solve_continuous_lyapunov(shifted.T, -np.eye(2))
+    Po = (Po + Po.T) / 2.0
+    return Po / np.abs(Po).max()
+
+
+#: Relative margin of the input bound in :func:`analyse_controller`.
+BOUND_MARGIN = 1.0e-6
+
+
+def analyse_controller(
+    a: float,
+    K: np.ndarray,
+    *,
+    Cz: np.ndarray,
+    X0: np.ndarray,
+    u_bar_max: float,
+    alpha: float,
+    scaling: Scaling = SCALING,
+    margin: float = MARGIN,
+    axis: str = "",
+) -> ControllerDesign:
+    """Theorem 2's certificates for a *given* gain ``K`` (3,) of ``u_bar = -K X~``.
+
+    The same LMIs as :func:`design_controller` (LMI 38 with the decay rate ``alpha``, LMIs
+    51-52 from ``X0`` within ``u_bar_max``) with ``Mc = K Xc`` instead of a free ``Mc``: an
+    analysis, not a synthesis. Finds the smallest attenuation ``lambda`` the gain is certified
+    for and its ``Xc``, so that a gain made another way (an LQR, say) carries certificates
+    ``microrobot verify`` and the nodes check like any other. Raises SynthesisError naming the
+    LMI that no ``Xc`` satisfies (a decay rate the gain does not have, an input bound it can
+    exceed from ``X0``). LMI 52 is solved for ``u_bar_max`` less :data:`BOUND_MARGIN`
+    (relative), so that the bound recorded holds with room for rounding rather than on its edge.
+    """
+    label = f"controller{(' ' + axis) if axis else ''}"
+    Cz = np.atleast_2d(np.asarray(Cz, dtype=float))
+    X0 = np.asarray(X0, dtype=float).reshape(3)
+    K = np.asarray(K, dtype=float).reshape(3)
+    problem, Xc, _, gamma, S, Si, lambda_scale = _controller_problem(
+        a,
+        lambda_=None,
+        Cz=Cz,
+        X0=X0,
+        u_bar_max=u_bar_max * (1.0 - BOUND_MARGIN),
+        alpha=alpha,
+        pole_limit=None,
+        scaling=scaling,
+        margin=margin,
+        gain=K,
+    )
+    solve_time = _solve(problem, f"{label}: LMIs 38, 51-52 for the given gain")
+    return ControllerDesign(
+        K=K.copy(),
+        Xc=Si @ Xc.value @ Si,
+        lambda_=float(np.sqrt(gamma.value) / lambda_scale),
+        Cz=Cz,
+        X0=X0,
+        u_bar_max=float(u_bar_max),
+        alpha=float(alpha),
+        minimized=True,
         solve_time=solve_time,
     )
 

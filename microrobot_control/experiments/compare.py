@@ -86,6 +86,26 @@ from scipy.linalg import solve_continuous_are
 from ..config import Robot, Scenario, config_path, load_robot, load_scenario
 from ..control.controller import TrackingController
 from ..control.observer import LuenbergerObserver
+from ..kernels import (
+    GPC_DU1,
+    GPC_STATE,
+    GPC_U,
+    GPC_Y0,
+    GPC_Y2,
+    PID_A,
+    PID_B,
+    PID_G,
+    PID_INTEGRAL,
+    PID_KD,
+    PID_KI,
+    PID_KP,
+    PID_PARAMS,
+    PID_STATE,
+    PID_TF,
+    PID_UMAX,
+    gpc_step,
+    pid_step,
+)
 from ..model import error_model, plant_model, zoh
 from ..world.reference import minimum_jerk
 
@@ -263,10 +283,6 @@ def simulate_1d(
 # Controllers
 
 
-def _clip(u: float, limit: float) -> float:
-    return min(max(u, -limit), limit)
-
-
 def lmi_loop(
     K: np.ndarray,
     L: np.ndarray,
@@ -389,13 +405,32 @@ class GPC:
         basis = np.eye(4)
         self.F = np.stack([self.free_response(e[:3], e[3]) for e in basis], axis=1)
         self._gain_f = self.gain @ self.F[self.N1 - 1 :]
-        self.reset()
+        self.state = np.zeros(GPC_STATE)
+        self._out = np.zeros(2)
 
     def reset(self) -> None:
         """Forget the past: the robot at rest, zero input."""
-        self.y_past = np.zeros(3)  # y(t), y(t-1), y(t-2) once the new measurement is in
-        self.du_past = 0.0  # du(t-1)
-        self.u = 0.0  # u(t-1)
+        self.state[:] = 0.0
+
+    @property
+    def y_past(self) -> np.ndarray:
+        """``y(t), y(t-1), y(t-2)`` [m] once the newest measurement is in."""
+        return self.state[GPC_Y0 : GPC_Y2 + 1].copy()
+
+    @property
+    def du_past(self) -> float:
+        """The increment applied at the last step [T/m]."""
+        return float(self.state[GPC_DU1])
+
+    @property
+    def u(self) -> float:
+        """The input applied at the last step [T/m]."""
+        return float(self.state[GPC_U])
+
+    @property
+    def gain_f(self) -> np.ndarray:
+        """The receding-horizon row applied to ``[y(t), y(t-1), y(t-2), du(t-1)]``."""
+        return self._gain_f
 
     def free_response(self, y_past: np.ndarray, du_past: float, *, past: bool = True) -> np.ndarray:
         """Predictions ``y(t+1..t+N2)`` of the CARIMA model with no noise.
@@ -431,16 +466,11 @@ class GPC:
     def step(self, y: float, future_reference: np.ndarray) -> tuple[float, float]:
         """One period: new measurement ``y`` [m] and ``r(t+N1..t+N2)`` [m].
 
-        Returns the requested and the applied gradient [T/m].
+        Returns the requested and the applied gradient [T/m] (:func:`kernels.gpc_step`).
         """
-        self.y_past = np.array([y, self.y_past[0], self.y_past[1]])
-        state = np.append(self.y_past, self.du_past)
-        du = float(self.gain @ future_reference - self._gain_f @ state)
-        requested = self.u + du
-        applied = _clip(requested, self.u_max)
-        self.du_past = applied - self.u
-        self.u = applied
-        return requested, applied
+        reference = np.ascontiguousarray(future_reference, dtype=float)
+        gpc_step(self.gain, self._gain_f, self.state, float(y), reference, self.u_max, self._out)
+        return float(self._out[0]), float(self._out[1])
 
 
 def gpc_loop(
@@ -504,26 +534,23 @@ class PID:
         dt: float,
         gravity: float = 0.0,
     ) -> None:
-        self.a, self.b = float(a), float(b)
-        self.Kp, self.Ki, self.Kd, self.Tf = float(Kp), float(Ki), float(Kd), float(Tf)
-        self.u_max, self.dt, self.g = float(u_max), float(dt), float(gravity)
-        self.integral = 0.0
-        self.d = 0.0
-        self.e_prev: float | None = None
+        self.params = np.zeros(PID_PARAMS)
+        self.params[[PID_KP, PID_KI, PID_KD, PID_TF]] = Kp, Ki, Kd, Tf
+        self.params[[PID_A, PID_B, PID_G, PID_UMAX]] = a, b, gravity, u_max
+        self.dt = float(dt)
+        self.state = np.zeros(PID_STATE)
+        self._out = np.zeros(2)
+
+    @property
+    def integral(self) -> float:
+        """The integral of the error [m s]."""
+        return float(self.state[PID_INTEGRAL])
 
     def step(self, y: float, p_d: float, v_d: float, a_d: float) -> tuple[float, float]:
-        """One period; returns the requested and the applied gradient [T/m]."""
-        e = y - p_d
-        if self.e_prev is not None:
-            self.d = (self.Tf * self.d + (e - self.e_prev)) / (self.Tf + self.dt)
-        self.e_prev = e
-        u_bar = -(self.Kp * e + self.Ki * self.integral + self.Kd * self.d)
-        u = (u_bar + self.a * v_d + a_d - self.g) / self.b
-        applied = _clip(u, self.u_max)
-        step = e * self.dt
-        if not (applied != u and -self.Ki * step * u > 0.0):
-            self.integral += step
-        return u, applied
+        """One period; returns the requested and the applied gradient [T/m]
+        (:func:`kernels.pid_step`)."""
+        pid_step(self.params, self.state, y, p_d, v_d, a_d, self.dt, self.dt, self._out)
+        return float(self._out[0]), float(self._out[1])
 
 
 def pid_gains(a: float, p: float) -> tuple[float, float, float]:
@@ -768,12 +795,17 @@ def cmd_compare(args: Any) -> int:
     """``microrobot compare``: print the table, optionally write ``--json`` and ``--out`` figures.
 
     ``args`` needs ``robot``, ``scenario`` (paths or None), ``seed`` (int), ``json`` and
-    ``out`` (paths or None). Returns the exit status 0.
+    ``out`` (paths or None). With ``montecarlo`` (an int) it runs the robustness campaign of
+    :mod:`microrobot_control.experiments.robustness` instead. Returns the exit status 0.
     """
     robot, scenario = _load(
         load_robot(args.robot) if getattr(args, "robot", None) else None,
         load_scenario(args.scenario) if getattr(args, "scenario", None) else None,
     )
+    if getattr(args, "montecarlo", None) is not None:
+        from .robustness import cmd_robustness
+
+        return cmd_robustness(args, robot, scenario)
     seed = int(getattr(args, "seed", 0) or 0)
     runs, info = compare_runs(seed=seed, robot=robot, scenario=scenario)
     result = {

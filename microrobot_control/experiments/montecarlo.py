@@ -431,15 +431,16 @@ def write_histogram(result: MonteCarloResult, out: str | Path) -> Path:
 class ProgressBar:
     """A one-line progress bar on a stream (stderr), redrawn per call."""
 
-    def __init__(self, stream=None, width: int = 30) -> None:
+    def __init__(self, stream=None, width: int = 30, unit: str = "runs") -> None:
         self.stream = sys.stderr if stream is None else stream
         self.width = width
+        self.unit = unit
 
     def __call__(self, done: int, total: int) -> None:
         filled = self.width * done // total
         bar = "#" * filled + "." * (self.width - filled)
         end = "\n" if done >= total else ""
-        self.stream.write(f"\r[{bar}] {done}/{total} runs{end}")
+        self.stream.write(f"\r[{bar}] {done}/{total} {self.unit}{end}")
         self.stream.flush()
 
 

@@ -279,7 +279,7 @@ def simulate(
             f"more than {capacity} commands on their way at once: latency "
             f"{timing.latency_s:g} s is too long for frames every {frame_period:g} s"
         )
-    metrics, wall_result = _summary_metrics(
+    metrics, wall_result = metrics_from_summary(
         summary,
         n=n,
         first=first,
@@ -300,7 +300,7 @@ def simulate(
     return SimulationResult(log=log, metrics=metrics, wall=wall_result)
 
 
-def _summary_metrics(
+def metrics_from_summary(
     summary: np.ndarray,
     *,
     n: int,
