@@ -1022,11 +1022,12 @@ def _baseline_loop(
 
     At a delivered frame the baseline takes the measurement at the exposure and the reference
     where its command will act (the exposure plus ``latency_ns``: GPC its window
-    ``r(t+N1..t+N2)`` from the sample there, PID the feed-forward there); PID differentiates over
-    the interval that really passed and integrates over at most one frame period. After more
-    than ``max_gap_ns`` without a frame it restarts (PID without its last error, GPC at rest at
-    the measurement: the coils were at zero). At a frame that never came, within the coast time
-    of the last one, GPC steps on its own model's prediction; PID leaves its command acting.
+    ``r(t+N1..t+N2)`` from the sample nearest there, PID the feed-forward there); PID
+    differentiates over the interval that really passed and integrates over at most one frame
+    period. After more than ``max_gap_ns`` without a frame it restarts (PID without its last
+    error and its derivative, GPC at rest at the measurement: the coils were at zero). At a
+    frame that never came, within the coast time of the last one, GPC steps on its own model's
+    prediction; PID leaves its command acting.
     ``p_d`` (n, 3) is the reference of the error sums; ``p_d_x``, ``v_d_x``, ``a_d_x`` the x
     axis sampled at every step and beyond the end (GPC's horizon). Returns 0, or 1 if a
     timeline overflowed.
@@ -1058,7 +1059,7 @@ def _baseline_loop(
         issued = False
         deadline = 0
         t_act = t0 + latency_ns
-        ka = t_act // dt_ns
+        ka = (t_act + dt_ns // 2) // dt_ns  # the reference sample nearest the actuation instant
         if ka + gpc_n1 + window > n_ref:
             ka = n_ref - gpc_n1 - window
         if frame and delivered[f]:
@@ -1080,8 +1081,9 @@ def _baseline_loop(
                     out,
                 )
             else:
-                if gap > max_gap_ns:
+                if gap > max_gap_ns:  # no derivative across the outage, nor from before it
                     pid_state[PID_HAS_PREV] = 0.0
+                    pid_state[PID_D] = 0.0
                 span = gap if gap < frame_ns else frame_ns
                 kf = ka if ka < n_ref else n_ref - 1
                 pid_step_c(

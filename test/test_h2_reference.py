@@ -111,3 +111,24 @@ def test_cmd_writes_gains_the_graph_can_read(tmp_path, capsys, short):
         assert yaml.safe_load(path.read_text())["controller"]["ros__parameters"]["u_max"] > 0
         # the certificates are the LQG gains' own: verify (and so the nodes) accept them
         assert main(["verify", str(path)]) == 0
+
+
+def test_a_scenario_without_noise_has_no_kalman_gain(robot, scenario, tmp_path, capsys):
+    with pytest.raises(h2.H2ReferenceError, match="needs vision noise"):
+        h2.kalman_gain(robot.a, dataclasses.replace(scenario, noise_std=0.0), 0)
+    quiet = tmp_path / "scenario.yaml"
+    text = config_path("scenario_paper.yaml").read_text()
+    quiet.write_text(text.replace("noise_std: 5.0e-6", "noise_std: 0.0"))
+    assert main(["h2-reference", "--scenario", str(quiet)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "needs vision noise" in err[0]
+
+
+def test_lqg_of_a_design_without_an_input_budget(design):
+    bare = dataclasses.replace(
+        design, axes=tuple(dataclasses.replace(ax, u_bar_max=None) for ax in design.axes)
+    )
+    gains = h2.lqg_gains(bare, e_max=2e-4, i_max=2e-6)
+    for ax in gains.axes:  # the coils' whole authority, as the LQR's scale and the bound held
+        assert ax.u_bar_max == pytest.approx(design.b * design.u_max)
+    assert all(c.ok for c in verify_gains(gains))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -260,6 +261,10 @@ def test_statistics_are_those_of_the_runs(campaign):
         assert s["nominal_rms_error_m"] == nominal
         assert s["median_rms_error_m"] == float(np.median(rms))
         assert s["worst_rms_error_m"] == float(np.max(rms))
+        assert s["p95_rms_error_m"] == float(np.percentile(rms, 95))
+        runaway = campaign.perturbed[name]["runaway"] > 0.0
+        assert s["runaway_fraction"] == float(np.mean(runaway))
+        assert s["runaway_controllable_fraction"] == s["runaway_fraction"]  # all controllable
         assert s["within_2x_fraction"] == float(np.mean(rms <= 2 * nominal))
         sat = campaign.perturbed[name]["saturated_fraction"]
         assert s["saturating_fraction"] == float(np.mean(sat > rb.SATURATING))
@@ -312,7 +317,9 @@ def test_beyond_authority_every_controller_runs_away(robot, scenario):
     assert result.authority_margin_mps2[0] < 0.0
     for name, s in result.summary.items():
         assert s["runaway_fraction"] == 1.0, name
-        assert s["runaway_controllable_fraction"] == 0.0  # no controllable case to count
+        assert math.isnan(s["runaway_controllable_fraction"])  # no controllable case to count
+    data = result.as_dict()["controllers"]
+    assert all(s["runaway_controllable_fraction"] is None for s in data.values())
 
 
 def test_an_extra_design_file_is_one_more_controller(robot, scenario, tmp_path):
@@ -326,6 +333,50 @@ def test_an_extra_design_file_is_one_more_controller(robot, scenario, tmp_path):
     assert controllers["lmi_slow"].axes[0].alpha == 40.0
     with pytest.raises(rb.RobustnessError, match="already in the campaign"):
         rb.tuned_controllers(robot, scenario, (design, design))
+
+
+def test_a_reported_case_runs_again_to_its_reported_values(campaign, controllers, robot, scenario):
+    """The draws, run seed and stall start written for a case are the case that was run."""
+    for i in (0, 3):
+        case = rb.Case(
+            i,
+            {axis: float(campaign.draws[axis][i]) for axis in rb.AXES},
+            float(campaign.stall_start_s[i]),
+            int(campaign.run_seed[i]),
+        )
+        assert case.values == rb.sample_case(2, i, rb.check_ranges({}), robot, scenario, 3.0).values
+        for name in ("lmi_min_lambda", "gpc"):
+            m = _run(name, controllers, robot, scenario, case, duration=3.0)
+            assert m.rms_error_m == campaign.perturbed[name]["rms_error_m"][i], (name, i)
+
+
+@pytest.mark.parametrize("name", ["gpc", "pid"])
+def test_baselines_across_lost_frames(name, controllers, robot, scenario):
+    """A 50 ms stall at 2 s, within the coast time: GPC commands on its model's prediction at
+    each of the 50 frames that never came, PID leaves its last command acting."""
+    from microrobot_control.kernels import COAST_COMMANDS, COMMANDS, SUMMARY_SIZE
+
+    s1 = rb.scenario_1d(scenario)
+    n = 4000
+    case = rb.draw_case(0, 0, rb.check_ranges({}), 4.0, 1.0).nominal()
+    stalled = dataclasses.replace(case, values={**case.values, "stall_s": 0.05}, stall_start_s=2.0)
+    timing = rb.case_timing(stalled)
+    lost = int((~timing.frames(n, s1.sample_rate).delivered).sum())
+    assert lost == 50
+    summary = np.zeros(SUMMARY_SIZE)
+    ref_x = compare.reference_1d(np.arange(n + 200) * s1.dt)
+    rb.run_baseline(
+        controllers[name],
+        robot,
+        s1,
+        signals=rb.case_signals(s1, n, stalled),
+        reference_x=ref_x,
+        timing=timing,
+        summary=summary,
+    )
+    coasted = 50 if name == "gpc" else 0
+    assert summary[COAST_COMMANDS] == coasted
+    assert summary[COMMANDS] == n - lost + coasted
 
 
 # ---------------------------------------------------------------------------------------------
@@ -353,6 +404,9 @@ def test_cmd_compare_montecarlo(tmp_path, capsys):
         (["--montecarlo", "2", "--range", "warp=0:1"], "unknown perturbation 'warp'"),
         (["--montecarlo", "2", "--design", "/nowhere/design.yaml"], "/nowhere/design.yaml"),
         (["--montecarlo", "2", "--workers", "0"], "workers must be an integer >= 1"),
+        (["--montecarlo", "2", "--seed", "-1"], "seed must be an integer >= 0"),
+        (["--montecarlo", "2", "--range", "latency_s=0:0.1"], "under the coast time"),
+        (["--montecarlo", "2", "--range", "latency_s=0:x"], "expected AXIS=LOW:HIGH"),
     ],
 )
 def test_cmd_compare_montecarlo_bad_input(args, words, capsys):

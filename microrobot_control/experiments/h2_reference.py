@@ -40,8 +40,14 @@ from scipy.linalg import solve_continuous_are
 
 from ..config import Robot, Scenario
 from ..control.gains import Gains
+from ..errors import MicrorobotError
 from ..model import plant_model
 from .compare import lqr_gain
+
+
+class H2ReferenceError(MicrorobotError):
+    """A reference that cannot be made for this scenario or design."""
+
 
 #: LQR grids (Bryson's rule): the largest position error [m] and integral of it [m s] weighed.
 E_MAX_GRID = (2.0e-5, 5.0e-5, 1.0e-4, 2.0e-4, 5.0e-4)
@@ -64,6 +70,11 @@ def kalman_gain(a: float, scenario: Scenario, axis: int) -> np.ndarray:
     dt = scenario.dt
     hold = max(scenario.uncertainty_hold, dt)
     bound = float(np.broadcast_to(scenario.uncertainty_bound, (3,))[axis])
+    if not (scenario.noise_std > 0.0 and bound > 0.0):
+        raise H2ReferenceError(
+            f"{scenario.source}: the Kalman gain needs vision noise and an uncertainty D "
+            f"(noise_std {scenario.noise_std:g} m, uncertainty_bound {bound:g} m/s^2)"
+        )
     q = bound**2 * hold / 3.0
     r = scenario.noise_std**2 * dt
     G = np.array([[0.0], [1.0]])
@@ -95,10 +106,11 @@ def lqg_gains(
 
     axes = []
     for i, ax in enumerate(design.axes):
-        # without a recorded budget, the whole authority of the coils [m/s^2]
+        # without a recorded budget, the whole authority of the coils [m/s^2]: the LQR's scale
+        # and the bound its certificate holds
         budget = ax.u_bar_max if ax.u_bar_max is not None else design.b * design.u_max
         settings = {"e_max": e_max, "i_max": i_max, "u_bar_max": budget}
-        new = dataclasses.replace(ax, K=lqr_gain(design.a, settings))
+        new = dataclasses.replace(ax, K=lqr_gain(design.a, settings), u_bar_max=budget)
         if L is not None:
             new = dataclasses.replace(new, L=np.asarray(L, dtype=float)[i].copy())
         axes.append(new)
@@ -193,7 +205,7 @@ def tune_lqg(
             return lqg_gains(design, e_max=e_max, i_max=i_max, L=L), e_max, i_max
         except SynthesisError:  # this LQR can exceed the input bound: not a fair rival
             continue
-    raise ValueError(
+    raise H2ReferenceError(
         f"no LQR setting of the grid both saturates at most {saturation_allowed:.3%} of its "
         "commands and holds the design's input bound"
     )

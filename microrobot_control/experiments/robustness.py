@@ -173,6 +173,12 @@ def check_ranges(ranges: Mapping[str, tuple[float, float]]) -> dict[str, tuple[f
     lo, hi = out["drop_burst"]
     if lo < 1.0 or lo != int(lo) or hi != int(hi):
         raise RobustnessError(f"range of drop_burst: whole numbers >= 1, got {lo:g}, {hi:g}")
+    late = out["latency_s"][1] + out["jitter_s"][1]
+    if late + 1e-3 >= DEFAULT_COAST_TIME:  # a 1 ms frame: a command would expire unapplied
+        raise RobustnessError(
+            f"ranges of latency_s and jitter_s: their highs ({late:g} s together) plus a frame "
+            f"must stay under the coast time {DEFAULT_COAST_TIME:g} s"
+        )
     return out
 
 
@@ -422,11 +428,13 @@ def run_baseline(
     timing: TimingModel,
     coast_time: float = DEFAULT_COAST_TIME,
     max_gap: float = DEFAULT_MAX_GAP,
+    summary: np.ndarray | None = None,
 ):
     """GPC or PID on the x axis of the true robot ``robot``, under ``timing``.
 
     ``signals`` are (w, noise), each (n, 3); ``reference_x`` the x reference (p, v, a) sampled
-    at every step and at least GPC's horizon beyond the end. Returns the
+    at every step and at least GPC's horizon beyond the end; ``summary`` (SUMMARY_SIZE,), if
+    given, receives the kernel's running summary (its counts of commands). Returns the
     :class:`~microrobot_control.experiments.metrics.TrackingMetrics` of the run (defined as
     ``simulate``'s).
     """
@@ -449,7 +457,7 @@ def run_baseline(
     first = int(np.searchsorted(t, t[0] + scenario.settle_time, side="left"))
     last = int(np.searchsorted(t, t[-1] - LAST_WINDOW_S, side="right"))
     x = np.column_stack([scenario.position0, scenario.velocity0]).astype(float)
-    summary = np.zeros(SUMMARY_SIZE)
+    summary = np.zeros(SUMMARY_SIZE) if summary is None else summary
     capacity = TIMELINE_CAPACITY
     status = baseline_loop(
         robot.a,
@@ -601,7 +609,8 @@ def _run_chunk(items: list[tuple[int, bool]]) -> list[tuple[int, bool, np.ndarra
 class RobustnessResult:
     """A campaign: the cases' draws and, per controller, its per-case values.
 
-    ``draws[axis]`` (runs,); ``attempts`` (runs,) the draws each case took
+    ``draws[axis]`` (runs,); ``run_seed`` and ``stall_start_s`` (runs,), with the draws
+    enough to run a case again (:class:`Case`); ``attempts`` (runs,) the draws each case took
     (:func:`sample_case`); ``authority_margin_mps2`` (runs,) of :func:`authority_margin`;
     ``perturbed[name][value]`` and ``nominal[name][value]`` (runs,) for each value of
     :data:`RUN_VALUES`; ``summary[name]`` the statistics of :data:`STATISTICS`.
@@ -613,6 +622,8 @@ class RobustnessResult:
     workers: int
     ranges: dict[str, tuple[float, float]]
     draws: dict[str, np.ndarray]
+    run_seed: np.ndarray
+    stall_start_s: np.ndarray
     attempts: np.ndarray
     authority_margin_mps2: np.ndarray
     perturbed: dict[str, dict[str, np.ndarray]]
@@ -639,9 +650,14 @@ class RobustnessResult:
                 "wall_s": self.wall_s,
                 "controllable_share_of_draws": self.controllable_share,
             },
-            "controllers": self.summary,
+            "controllers": {
+                name: {k: (None if math.isnan(v) else v) for k, v in stats.items()}
+                for name, stats in self.summary.items()
+            },
             "runs": {
                 "draws": {k: v.tolist() for k, v in self.draws.items()},
+                "run_seed": self.run_seed.tolist(),
+                "stall_start_s": self.stall_start_s.tolist(),
                 "attempts": self.attempts.tolist(),
                 "authority_margin_mps2": self.authority_margin_mps2.tolist(),
                 "perturbed": {
@@ -672,7 +688,9 @@ def summarize(result: RobustnessResult) -> dict[str, dict[str, float]]:
             "saturating_fraction": float(np.mean(values["saturated_fraction"] > SATURATING)),
             "runaway_fraction": float(np.mean(values["runaway"] > 0.0)),
             "runaway_controllable_fraction": (
-                float(np.mean(values["runaway"][controllable] > 0.0)) if controllable.any() else 0.0
+                float(np.mean(values["runaway"][controllable] > 0.0))
+                if controllable.any()
+                else math.nan  # no controllable case: nothing to count (None in the JSON)
             ),
         }
     return out
@@ -725,6 +743,8 @@ def run_robustness(
         raise RobustnessError(f"runs must be an integer >= 1, got {runs!r}")
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise RobustnessError(f"workers must be an integer >= 1, got {workers!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise RobustnessError(f"seed must be an integer >= 0, got {seed!r}")
     robot = load_robot(config_path("robot.yaml")) if robot is None else robot
     scenario = load_scenario(config_path("scenario_paper.yaml")) if scenario is None else scenario
     if not (math.isfinite(duration) and duration > scenario.settle_time):
@@ -783,6 +803,8 @@ def run_robustness(
         workers=workers,
         ranges=checked,
         draws={axis: np.array([c.values[axis] for c in cases]) for axis in AXES},
+        run_seed=np.array([c.run_seed for c in cases], dtype=np.int64),
+        stall_start_s=np.array([c.stall_start_s for c in cases]),
         attempts=np.array([c.attempt + 1 for c in cases]),
         authority_margin_mps2=np.array([authority_margin(robot, scenario, c) for c in cases]),
         perturbed=table(False),
@@ -811,7 +833,11 @@ def format_table(result: RobustnessResult) -> str:
             f"{s['median_rms_error_m'] * 1e6:>10.2f} {s['p95_rms_error_m'] * 1e6:>10.2f} "
             f"{s['worst_rms_error_m'] * 1e6:>10.4g} {s['within_2x_fraction'] * 100:>9.1f}% "
             f"{s['saturating_fraction'] * 100:>10.1f}% {s['runaway_fraction'] * 100:>7.1f}% "
-            f"{s['runaway_controllable_fraction'] * 100:>13.1f}%"
+            + (
+                f"{'-':>14}"
+                if math.isnan(s["runaway_controllable_fraction"])
+                else f"{s['runaway_controllable_fraction'] * 100:>13.1f}%"
+            )
         )
     return "\n".join(lines)
 
