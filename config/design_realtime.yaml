@@ -1,7 +1,8 @@
 # Real-time design (scripts/run_graph --realtime): the default design (config/design.yaml) with
 # a lower controller bandwidth (decay 15 instead of 80 1/s, pole limit 100 instead of 400 1/s),
 # so that the sampled loop stays stable with up to 8 ms between measurement and actuation
-# (the default design: 3 ms; `microrobot verify` prints the delay margin). The live graph on
+# (the default design: 3 ms; these two margins are without the prediction over the latency; with
+# it, as the loop runs, 38 ms at 1 kHz and 16 ms: `microrobot verify` prints it). The live graph on
 # this project's 2-core machine measured 1.7 ms p50 and 6 ms p99 composed (docs/performance.md).
 formulation: weighted
 observer:
