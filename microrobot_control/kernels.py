@@ -1062,26 +1062,20 @@ def _baseline_loop(
         ka = (t_act + dt_ns // 2) // dt_ns  # the reference sample nearest the actuation instant
         if ka + gpc_n1 + window > n_ref:
             ka = n_ref - gpc_n1 - window
-        if frame and delivered[f]:
+        measured = frame and delivered[f]
+        coasting = not measured and frame and use_gpc and t_meas >= 0 and t0 - t_meas < coast_ns
+        y = 0.0
+        if measured:
             y = x[0, 0] + noise[k, 0]
             gap = frame_ns if t_meas < 0 else t0 - t_meas
-            if use_gpc:
-                if t_meas >= 0 and gap > max_gap_ns:
-                    for j in range(GPC_STATE):
-                        gpc_state[j] = 0.0
-                    gpc_state[GPC_Y0] = y
-                    gpc_state[GPC_Y1] = y
-                gpc_step_c(
-                    gpc_gain,
-                    gpc_gain_f,
-                    gpc_state,
-                    y,
-                    p_d_x[ka + gpc_n1 : ka + gpc_n1 + window],
-                    u_max,
-                    out,
-                )
-            else:
-                if gap > max_gap_ns:  # no derivative across the outage, nor from before it
+            restart = t_meas >= 0 and gap > max_gap_ns
+            if use_gpc and restart:  # at rest at the measurement: the coils were at zero
+                for j in range(GPC_STATE):
+                    gpc_state[j] = 0.0
+                gpc_state[GPC_Y0] = y
+                gpc_state[GPC_Y1] = y
+            if not use_gpc:
+                if restart:  # no derivative across the outage, nor from before it
                     pid_state[PID_HAS_PREV] = 0.0
                     pid_state[PID_D] = 0.0
                 span = gap if gap < frame_ns else frame_ns
@@ -1097,11 +1091,9 @@ def _baseline_loop(
                     span * 1e-9,
                     out,
                 )
-            t_meas = t0
-            issued = True
-            deadline = t0 + coast_ns
-        elif frame and use_gpc and t_meas >= 0 and t0 - t_meas < coast_ns:
+        elif coasting:  # a frame that never came: GPC's model predicts it
             y = gpc_predict_c(gpc_A_tilde, gpc_B, gpc_state)
+        if use_gpc and (measured or coasting):
             gpc_step_c(
                 gpc_gain,
                 gpc_gain_f,
@@ -1111,6 +1103,11 @@ def _baseline_loop(
                 u_max,
                 out,
             )
+        if measured:
+            t_meas = t0
+            issued = True
+            deadline = t0 + coast_ns
+        elif coasting:
             issued = True
             deadline = t_meas + coast_ns
             summary[COAST_COMMANDS] += 1.0

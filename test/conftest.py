@@ -195,3 +195,12 @@ def _assert_declares_nodes_yaml(node: Any, name: str) -> None:
     for key, value in shipped.items():
         given, declared = Parameter(key, value=value).type_, node.get_parameter(key).type_
         assert given == declared, f"config/nodes.yaml {name}.{key}: {given} for {declared}"
+
+
+def one_line_error(err: str) -> str:
+    """The single ``error: ...`` line a command printed on stderr, and no traceback."""
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    return lines[0]

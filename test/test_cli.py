@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from conftest import one_line_error
 
 from microrobot_control.cli import main
 from microrobot_control.control.gains import read_gains, write_gains
@@ -18,14 +19,6 @@ from microrobot_control.control.gains import read_gains, write_gains
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 METRIC_KEYS = ("rms_error_m", "max_error_m", "peak_gradient_Tpm", "saturated_fraction")
-
-
-def _one_line_error(err: str) -> str:
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("error: "), err
-    return lines[0]
 
 
 @pytest.fixture
@@ -106,7 +99,7 @@ def test_simulate_with_a_gains_file_and_out_folder(tmp_path, capsys, default_gai
 def test_missing_robot_file(tmp_path, capsys):
     missing = tmp_path / "nowhere" / "robot.yaml"
     assert main(["simulate", "--robot", str(missing), "--duration", "2"]) == 2
-    line = _one_line_error(capsys.readouterr().err)
+    line = one_line_error(capsys.readouterr().err)
     assert str(missing) in line
     assert "not found" in line
 
@@ -115,7 +108,7 @@ def test_malformed_scenario_file(tmp_path, capsys):
     bad = tmp_path / "scenario.yaml"
     bad.write_text("sample_rate: [1000\nduration: 60\n", encoding="utf-8")
     assert main(["simulate", "--scenario", str(bad), "--duration", "2"]) == 2
-    line = _one_line_error(capsys.readouterr().err)
+    line = one_line_error(capsys.readouterr().err)
     assert str(bad) in line
     assert "malformed YAML" in line
 
@@ -123,7 +116,7 @@ def test_malformed_scenario_file(tmp_path, capsys):
 def test_scenario_with_bad_key(config_variant: Callable[..., Path], capsys):
     bad = config_variant("scenario_paper.yaml", {"gravity": [0.0, 9.81]})
     assert main(["synthesize", "--scenario", str(bad), "--out", str(bad.with_name("g.yaml"))]) == 2
-    line = _one_line_error(capsys.readouterr().err)
+    line = one_line_error(capsys.readouterr().err)
     assert str(bad) in line
     assert "gravity" in line
     assert not bad.with_name("g.yaml").exists()
@@ -144,7 +137,7 @@ def test_gains_file_missing_a_key(tmp_path, capsys, default_gains, command):
     )
     argv = ["verify", str(bad)] if command == "verify" else ["simulate", "--gains", str(bad)]
     assert main(argv) == 2
-    line = _one_line_error(capsys.readouterr().err)
+    line = one_line_error(capsys.readouterr().err)
     assert str(bad) in line
     assert "controller.ros__parameters.K_y" in line
     assert "missing key" in line
@@ -152,7 +145,7 @@ def test_gains_file_missing_a_key(tmp_path, capsys, default_gains, command):
 
 def test_duration_not_beyond_settle_time(capsys):
     assert main(["simulate", "--duration", "0.5"]) == 2
-    line = _one_line_error(capsys.readouterr().err)
+    line = one_line_error(capsys.readouterr().err)
     assert "settle_time" in line
 
 
@@ -160,7 +153,7 @@ def test_infeasible_design(tmp_path, capsys, infeasible_design):
     out = tmp_path / "g.yaml"
     code = main(["synthesize", "--design", str(infeasible_design), "--out", str(out)])
     assert code != 0
-    line = _one_line_error(capsys.readouterr().err)
+    line = one_line_error(capsys.readouterr().err)
     assert "LMI 38" in line
     found = re.search(r"smallest feasible lambda is ([0-9.eE+-]+)", line)
     assert found, line
@@ -181,7 +174,7 @@ def test_console_script_reports_without_traceback(tmp_path, infeasible_design):
         cwd=tmp_path,
     )
     assert result.returncode == 2, result.stderr
-    line = _one_line_error(result.stderr)
+    line = one_line_error(result.stderr)
     assert "LMI 38" in line
     assert "smallest feasible lambda" in line
     assert not out.exists()
@@ -220,7 +213,7 @@ def test_simulate_takes_the_timing_options(tmp_path, capsys):
 def test_simulate_bad_timing_is_one_line(capsys, opts, match):
     code = main(["simulate", "--gains", str(CONFIG / "gains.yaml"), "--duration", "2", *opts])
     assert code == 2
-    assert match in _one_line_error(capsys.readouterr().err)
+    assert match in one_line_error(capsys.readouterr().err)
 
 
 def test_synthesize_per_camera_rate_records_period_and_certified_delay(tmp_path, capsys):

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from microrobot_control.cli import main
 from microrobot_control.config import config_path
@@ -120,8 +121,7 @@ def test_a_scenario_without_noise_has_no_kalman_gain(robot, scenario, tmp_path, 
     text = config_path("scenario_paper.yaml").read_text()
     quiet.write_text(text.replace("noise_std: 5.0e-6", "noise_std: 0.0"))
     assert main(["h2-reference", "--scenario", str(quiet)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and "needs vision noise" in err[0]
+    assert "needs vision noise" in one_line_error(capsys.readouterr().err)
 
 
 def test_lqg_of_a_design_without_an_input_budget(design):

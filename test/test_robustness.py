@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from microrobot_control.cli import main
 from microrobot_control.experiments import compare
@@ -17,14 +18,6 @@ from microrobot_control.kernels import GPC_DU1, GPC_DU2, GPC_Y0, GPC_Y2, gpc_pre
 from microrobot_control.world.timing import TimingModel
 
 PINNED = {name: (nominal, nominal) for name, (nominal, _, _) in rb.AXES.items()}
-
-
-def _one_line_error(err: str) -> str:
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("error: "), err
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -411,7 +404,7 @@ def test_cmd_compare_montecarlo(tmp_path, capsys):
 )
 def test_cmd_compare_montecarlo_bad_input(args, words, capsys):
     assert main(["compare", *args]) == 2
-    assert words in _one_line_error(capsys.readouterr().err)
+    assert words in one_line_error(capsys.readouterr().err)
 
 
 def test_the_robust_design_file_is_certified(robot, scenario):

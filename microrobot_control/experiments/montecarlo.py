@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing
 import sys
 import time
 from collections.abc import Callable
@@ -27,6 +26,7 @@ import numpy as np
 from ..config import Robot, Scenario, config_path
 from ..errors import MicrorobotError
 from .metrics import CONTACT_TOLERANCE_M
+from .pool import run_chunks
 
 START_OFFSET_M = 50e-6  # [m] robot start offset bound per axis
 REFERENCE_CLEARANCE_M = 20e-6  # [m] the reference keeps the nominal robot this far from the wall
@@ -301,7 +301,8 @@ def run_montecarlo(
 
     ``progress(done, total)`` is called after each finished chunk. ``phantom`` defaults to the
     bundled ``config/vessel_phantom.yaml``. ``workers == 1`` runs in this process; more use a
-    multiprocessing pool (fork where available) whose workers each compile the kernel once.
+    pool (:func:`pool.run_chunks`: forkserver, never fork) whose workers each load the kernel
+    once.
     ``timing`` (:class:`~microrobot_control.world.timing.TimingModel`) applies to every run, its
     jitter and losses drawn from the run's own seed.
     """
@@ -338,16 +339,14 @@ def run_montecarlo(
         if progress is not None:
             progress(done, runs)
 
-    if workers == 1:
-        _init_worker(*init)
-        for chunk in chunks:
-            collect(_run_chunk(chunk))
-    else:
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-        with ctx.Pool(min(workers, len(chunks)), initializer=_init_worker, initargs=init) as pool:
-            for items in pool.imap_unordered(_run_chunk, chunks):
-                collect(items)
+    run_chunks(
+        chunks,
+        _run_chunk,
+        workers=workers,
+        initializer=_init_worker,
+        initargs=init,
+        collect=collect,
+    )
     wall = time.perf_counter() - start
     columns = list(zip(*(rows[i] for i in range(runs)), strict=True))
     # Any: they go as ** into MonteCarloResult, whose other fields are not arrays

@@ -52,7 +52,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import multiprocessing
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -66,6 +65,7 @@ from ..control.gains import Gains
 from ..errors import MicrorobotError
 from ..world.timing import DEFAULT_COAST_TIME, DEFAULT_MAX_GAP, Stall, TimingModel
 from . import compare
+from .pool import run_chunks
 
 #: The controllers of the campaign, in the order they are reported.
 CONTROLLERS = (*compare.CONTROLLERS, "lmi_realtime")
@@ -440,8 +440,7 @@ def run_baseline(
     """
     from ..kernels import GPC_STATE, PID_STATE, SUMMARY_SIZE, TIMELINE_CAPACITY, baseline_loop
     from ..world.timing import TimingError
-    from .metrics import LAST_WINDOW_S
-    from .simulation import metrics_from_summary
+    from .simulation import error_windows, metrics_from_summary
 
     w, noise = signals
     n = w.shape[0]
@@ -454,8 +453,7 @@ def run_baseline(
     p_d[:, 0] = p_x[:n]
     schedule = timing.frames(n, scenario.sample_rate)
     t = np.arange(n) * dt
-    first = int(np.searchsorted(t, t[0] + scenario.settle_time, side="left"))
-    last = int(np.searchsorted(t, t[-1] - LAST_WINDOW_S, side="right"))
+    first, last = error_windows(t, scenario.settle_time)
     x = np.column_stack([scenario.position0, scenario.velocity0]).astype(float)
     summary = np.zeros(SUMMARY_SIZE) if summary is None else summary
     capacity = TIMELINE_CAPACITY
@@ -726,8 +724,8 @@ def run_robustness(
     duration : float
         Seconds per run (compare's 20 s).
     workers : int
-        Worker processes (a ``forkserver`` pool: safe in a process that holds DDS threads);
-        1 runs in this process.
+        Worker processes (:func:`pool.run_chunks`: never forked, so safe in a process that
+        holds DDS threads); 1 runs in this process.
     progress : callable, optional
         ``progress(done, total)`` after each finished chunk, total ``2 * runs`` (perturbed and
         nominal).
@@ -771,16 +769,14 @@ def run_robustness(
         if progress is not None:
             progress(done, len(items))
 
-    if workers == 1:
-        _init_worker(*init)
-        for chunk in chunks:
-            collect(_run_chunk(chunk))
-    else:
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
-        with ctx.Pool(min(workers, len(chunks)), initializer=_init_worker, initargs=init) as pool:
-            for results in pool.imap_unordered(_run_chunk, chunks):
-                collect(results)
+    run_chunks(
+        chunks,
+        _run_chunk,
+        workers=workers,
+        initializer=_init_worker,
+        initargs=init,
+        collect=collect,
+    )
     wall = time.perf_counter() - start
 
     def table(nominal: bool) -> dict[str, dict[str, np.ndarray]]:

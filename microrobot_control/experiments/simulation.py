@@ -221,8 +221,7 @@ def simulate(
     sat = np.empty(m, dtype=np.bool_)
     clearance = np.empty(m)
     contact = np.empty(m, dtype=np.bool_)
-    first = int(np.searchsorted(t, t[0] + scenario.settle_time, side="left"))
-    last = int(np.searchsorted(t, t[-1] - LAST_WINDOW_S, side="right"))
+    first, last = error_windows(t, scenario.settle_time)
     summary = np.zeros(SUMMARY_SIZE)
     capacity = TIMELINE_CAPACITY
     status = closed_loop(
@@ -298,6 +297,14 @@ def simulate(
     if phantom is not None:
         log.clearance, log.wall_contact = clearance, contact
     return SimulationResult(log=log, metrics=metrics, wall=wall_result)
+
+
+def error_windows(t: np.ndarray, settle_time: float) -> tuple[int, int]:
+    """The steps the kernels' error sums start from: the first at or after ``settle_time``, and
+    the first of the last :data:`LAST_WINDOW_S` seconds, of the step times ``t`` [s]."""
+    first = int(np.searchsorted(t, t[0] + settle_time, side="left"))
+    last = int(np.searchsorted(t, t[-1] - LAST_WINDOW_S, side="right"))
+    return first, last
 
 
 def metrics_from_summary(
