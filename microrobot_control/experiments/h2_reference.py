@@ -32,7 +32,6 @@ over every possible controller.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -40,7 +39,7 @@ from scipy.linalg import solve_continuous_are
 
 from ..config import Robot, Scenario
 from ..control.gains import Gains
-from ..errors import MicrorobotError
+from ..errors import MicrorobotError, SynthesisError
 from ..model import plant_model
 from .compare import lqr_gain
 
@@ -159,20 +158,6 @@ def _certify_axis(a: float, ax, index: int, *, observer: bool):
     return dataclasses.replace(ax, Xc=found.Xc, lambda_=found.lambda_, alpha=alpha)
 
 
-@dataclass(frozen=True)
-class ReferenceRun:
-    """One controller of the bound: its gains, settings and 3D metrics."""
-
-    name: str
-    gains: Gains
-    e_max: float | None
-    i_max: float | None
-    rms_error_m: float
-    max_error_m: float
-    saturated_fraction: float
-    certified_delay_s: float
-
-
 def _run(robot: Robot, scenario: Scenario, gains: Gains, seed: int | None):
     from .simulation import simulate
 
@@ -190,8 +175,8 @@ def tune_lqg(
     """The LQG of the grid with the lowest 3D RMS error (the scenario's seed) among the settings
     that saturate no more of their commands than ``saturation_allowed`` and carry the design's
     certificates (:func:`lqg_gains`: the input bound from the design's initial error among
-    them, as the LMI design must); ``(gains, e_max, i_max)``. Raises ValueError if none does."""
-    from ..errors import SynthesisError
+    them, as the LMI design must); ``(gains, e_max, i_max)``. Raises H2ReferenceError if none
+    does."""
 
     candidates = []
     for e_max in E_MAX_GRID:
@@ -289,7 +274,6 @@ def cmd_h2_reference(args: Any) -> int:
     from .. import __version__
     from ..config import config_path, load_robot, load_scenario
     from ..control.gains import read_gains, write_gains
-    from ..errors import MicrorobotError
 
     robot = load_robot(args.robot or config_path("robot.yaml"))
     scenario = load_scenario(args.scenario or config_path("scenario_paper.yaml"))

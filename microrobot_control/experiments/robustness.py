@@ -69,8 +69,6 @@ from .pool import run_chunks
 
 #: The controllers of the campaign, in the order they are reported.
 CONTROLLERS = (*compare.CONTROLLERS, "lmi_realtime")
-#: The observer-based ones (run by ``simulate``'s loop); the others are GPC and PID.
-OBSERVER_BASED = ("lmi_paper_lambda", "lmi_min_lambda", "lqg", "lmi_realtime")
 
 #: Perturbation axes: name -> (nominal value, unit, what it scales or sets).
 AXES: dict[str, tuple[float, str, str]] = {
