@@ -169,6 +169,17 @@ def correct(x, gain, y):
 TIMELINE_CAPACITY = 2048
 
 
+def timeline_buffers(capacity: int = TIMELINE_CAPACITY):
+    """Fresh storage of the loops' three timelines: switch and deadline instants (3, capacity)
+    int64, values (3, capacity, 3) and states (3, 2) int64, in the order the loops take them."""
+    return (
+        np.zeros((3, capacity), dtype=np.int64),
+        np.zeros((3, capacity), dtype=np.int64),
+        np.zeros((3, capacity, 3)),
+        np.zeros((3, 2), dtype=np.int64),
+    )
+
+
 def timeline_push(switch, deadline, value, state, t_switch, t_deadline, u):
     """Append a gradient ``u`` (3,) that acts from ``t_switch`` until ``t_deadline`` [ns].
     Switch instants must not decrease. Returns False (nothing added) when the ring is full."""

@@ -436,7 +436,14 @@ def run_baseline(
     :class:`~microrobot_control.experiments.metrics.TrackingMetrics` of the run (defined as
     ``simulate``'s).
     """
-    from ..kernels import GPC_STATE, PID_STATE, SUMMARY_SIZE, TIMELINE_CAPACITY, baseline_loop
+    from ..kernels import (
+        GPC_STATE,
+        PID_STATE,
+        SUMMARY_SIZE,
+        TIMELINE_CAPACITY,
+        baseline_loop,
+        timeline_buffers,
+    )
     from ..world.timing import TimingError
     from .simulation import error_windows, metrics_from_summary
 
@@ -486,10 +493,7 @@ def run_baseline(
         np.round(schedule.act_s * 1e9).astype(np.int64),
         first,
         last,
-        np.zeros((3, capacity), dtype=np.int64),
-        np.zeros((3, capacity), dtype=np.int64),
-        np.zeros((3, capacity, 3)),
-        np.zeros((3, 2), dtype=np.int64),
+        *timeline_buffers(capacity),
         summary,
     )
     if status != 0:

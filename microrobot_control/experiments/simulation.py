@@ -36,6 +36,7 @@ from ..kernels import (
     TIMELINE_CAPACITY,
     WALL_PARAMS,
     closed_loop,
+    timeline_buffers,
 )
 from ..world.plant import ScenarioSignals
 from ..world.reference import LissajousReference
@@ -267,10 +268,7 @@ def simulate(
         first,
         last,
         CONTACT_TOLERANCE_M,
-        np.zeros((3, capacity), dtype=np.int64),
-        np.zeros((3, capacity), dtype=np.int64),
-        np.zeros((3, capacity, 3)),
-        np.zeros((3, 2), dtype=np.int64),
+        *timeline_buffers(capacity),
         summary,
     )
     if status != 0:
