@@ -156,10 +156,7 @@ def test_baseline_kernel_is_the_class_at_nominal_timing(name, controllers, robot
     ref_ext = compare.reference_1d(np.arange(n + n2 + 1) * s1.dt)
     ref = tuple(r[:n] for r in ref_ext)
     if name == "pid":
-        Kp, Ki, Kd = compare.pid_gains(robot.a, compare.PID_SETTINGS["p"])
-        pid = compare.PID(
-            robot.a, robot.b, Kp, Ki, Kd, compare.PID_SETTINGS["Tf"], robot.u_max, s1.dt
-        )
+        pid = compare.tuned_pid(robot, s1.dt)
 
         def step(k, y):
             return pid.step(y, ref[0][k], ref[1][k], ref[2][k])

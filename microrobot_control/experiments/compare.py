@@ -473,6 +473,21 @@ class GPC:
         return float(self._out[0]), float(self._out[1])
 
 
+def tuned_gpc(robot: Robot, dt: float, settings: dict[str, float] | None = None) -> GPC:
+    """The comparison's GPC for ``robot`` at the period ``dt`` [s] (:data:`GPC_SETTINGS`)."""
+    s = GPC_SETTINGS if settings is None else settings
+    return GPC(
+        robot.a,
+        robot.b,
+        dt,
+        robot.u_max,
+        N1=int(s["N1"]),
+        N2=int(s["N2"]),
+        Nu=int(s["Nu"]),
+        rho=float(s["rho"]),
+    )
+
+
 def gpc_loop(
     robot: Robot, scenario: Scenario, p_d_ext: np.ndarray, settings: dict[str, float]
 ) -> Step:
@@ -480,16 +495,7 @@ def gpc_loop(
 
     ``p_d_ext`` is the reference sampled at every step and ``N2`` steps beyond the end [m].
     """
-    gpc = GPC(
-        robot.a,
-        robot.b,
-        scenario.dt,
-        robot.u_max,
-        N1=int(settings["N1"]),
-        N2=int(settings["N2"]),
-        Nu=int(settings["Nu"]),
-        rho=float(settings["rho"]),
-    )
+    gpc = tuned_gpc(robot, scenario.dt, settings)
 
     def step(k: int, y: float) -> tuple[float, float]:
         return gpc.step(y, p_d_ext[k + gpc.N1 : k + gpc.N2 + 1])
@@ -556,6 +562,13 @@ class PID:
 def pid_gains(a: float, p: float) -> tuple[float, float, float]:
     """``Kp, Ki, Kd`` placing ``s^3 + (a + Kd) s^2 + Kp s + Ki`` at ``(s + p)^3``."""
     return 3.0 * p**2, p**3, 3.0 * p - a
+
+
+def tuned_pid(robot: Robot, dt: float, gravity: float = 0.0) -> PID:
+    """The comparison's PID for ``robot`` at the period ``dt`` [s] (:data:`PID_SETTINGS`),
+    feeding ``gravity`` [m/s^2] forward."""
+    Kp, Ki, Kd = pid_gains(robot.a, PID_SETTINGS["p"])
+    return PID(robot.a, robot.b, Kp, Ki, Kd, PID_SETTINGS["Tf"], robot.u_max, dt, gravity)
 
 
 def lqr_gain(a: float, settings: dict[str, float]) -> np.ndarray:
@@ -666,10 +679,7 @@ def compare_runs(
     p_ext, v_ext, a_ext = ref_ext
     ref = (p_ext[:n], v_ext[:n], a_ext[:n])
     lmi = design_lmi(robot, scenario)
-    Kp, Ki, Kd = pid_gains(robot.a, PID_SETTINGS["p"])
-    pid = PID(
-        robot.a, robot.b, Kp, Ki, Kd, PID_SETTINGS["Tf"], robot.u_max, dt, scenario.gravity[0]
-    )
+    pid = tuned_pid(robot, dt, scenario.gravity[0])
     K_lqr = lqr_gain(robot.a, LQR_SETTINGS)
     L_min = lmi["lmi_min_lambda"].L
     steps: dict[str, Step] = {
@@ -691,7 +701,7 @@ def compare_runs(
         "K": {
             "lmi_paper_lambda": lmi["lmi_paper_lambda"].K[0],
             "lmi_min_lambda": lmi["lmi_min_lambda"].K[0],
-            "pid": np.array([Kp, Kd, Ki]),
+            "pid": pid.params[[PID_KP, PID_KD, PID_KI]].copy(),
             "lqg": K_lqr,
         },
         "lambda": {

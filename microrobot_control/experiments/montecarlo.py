@@ -329,23 +329,15 @@ def run_montecarlo(
         timing,
     )
     rows: dict[int, tuple] = {}
-    done = 0
     start = time.perf_counter()
-
-    def collect(items: list[tuple[int, tuple]]) -> None:
-        nonlocal done
-        rows.update(items)
-        done += len(items)
-        if progress is not None:
-            progress(done, runs)
-
     run_chunks(
         chunks,
         _run_chunk,
         workers=workers,
         initializer=_init_worker,
         initargs=init,
-        collect=collect,
+        collect=rows.update,
+        progress=progress,
     )
     wall = time.perf_counter() - start
     columns = list(zip(*(rows[i] for i in range(runs)), strict=True))

@@ -28,16 +28,28 @@ def run_chunks(
     initializer: Callable[..., None],
     initargs: tuple,
     collect: Callable[[Any], None],
+    progress: Callable[[int, int], None] | None = None,
 ) -> None:
     """``collect(work(chunk))`` for every chunk, in completion order, on ``workers`` processes
-    each set up by ``initializer(*initargs)`` (in this process with one worker)."""
+    each set up by ``initializer(*initargs)`` (in this process with one worker); then
+    ``progress(done, total)`` in items of the chunks (each a sequence, as is its result)."""
+    total = sum(len(chunk) for chunk in chunks)
+    done = 0
+
+    def take(result: Any) -> None:
+        nonlocal done
+        collect(result)
+        done += len(result)
+        if progress is not None:
+            progress(done, total)
+
     if workers == 1:
         initializer(*initargs)
         results: Iterable[Any] = map(work, chunks)
         for result in results:
-            collect(result)
+            take(result)
         return
     ctx = multiprocessing.get_context(start_method())
     with ctx.Pool(min(workers, len(chunks)), initializer=initializer, initargs=initargs) as pool:
         for result in pool.imap_unordered(work, chunks):
-            collect(result)
+            take(result)

@@ -354,19 +354,8 @@ def tuned_controllers(
     K_lqr = compare.lqr_gain(robot.a, compare.LQR_SETTINGS)
     x, y, z = (dataclasses.replace(ax, K=K_lqr.copy()) for ax in base.axes)
     lqg = dataclasses.replace(base, axes=(x, y, z))
-    Kp, Ki, Kd = compare.pid_gains(robot.a, compare.PID_SETTINGS["p"])
-    pid = compare.PID(robot.a, robot.b, Kp, Ki, Kd, compare.PID_SETTINGS["Tf"], robot.u_max, 0.0)
-    s = compare.GPC_SETTINGS
-    gpc = compare.GPC(
-        robot.a,
-        robot.b,
-        scenario.dt,
-        robot.u_max,
-        N1=int(s["N1"]),
-        N2=int(s["N2"]),
-        Nu=int(s["Nu"]),
-        rho=float(s["rho"]),
-    )
+    pid = compare.tuned_pid(robot, scenario.dt)
+    gpc = compare.tuned_gpc(robot, scenario.dt)
 
     def baseline(use_gpc: bool) -> Baseline:
         return Baseline(
@@ -760,16 +749,11 @@ def run_robustness(
     chunks = [items[i : i + chunk_size] for i in range(0, len(items), chunk_size)]
     init = (robot, scenario, controllers, checked, int(seed), float(duration), controllable_only)
     rows: dict[tuple[int, bool], np.ndarray] = {}
-    done = 0
     start = time.perf_counter()
 
     def collect(results: list[tuple[int, bool, np.ndarray]]) -> None:
-        nonlocal done
         for index, nominal, values in results:
             rows[(index, nominal)] = values
-        done += len(results)
-        if progress is not None:
-            progress(done, len(items))
 
     run_chunks(
         chunks,
@@ -778,6 +762,7 @@ def run_robustness(
         initializer=_init_worker,
         initargs=init,
         collect=collect,
+        progress=progress,
     )
     wall = time.perf_counter() - start
 
