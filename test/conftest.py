@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import os
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -20,6 +22,27 @@ from microrobot_control.control.gains import Gains, read_gains
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
+
+# Domains whose DDS ports stay below Linux's ephemeral range (ROS 2's "choosing a domain ID"):
+# 1-101 and 215-232. 0 is left to whatever else runs on the machine, and so is the domain the
+# suite itself was started in.
+_SAFE_DOMAINS = [
+    d for d in (*range(1, 102), *range(215, 233)) if str(d) != os.environ.get("ROS_DOMAIN_ID")
+]
+# Where this run starts in the cycle: by PID, so two suites started side by side do not walk
+# the same domains in step.
+_next_domain = itertools.count(os.getpid() % len(_SAFE_DOMAINS))
+
+
+def fresh_domain() -> int:
+    """A ROS domain no graph of this run used recently.
+
+    Domains are handed out in turn, so the same one comes back only after every other safe
+    domain was used, minutes later. A random draw repeated the previous test's domain about once
+    in a hundred tests, and that test then saw the previous one's nodes before discovery
+    forgot them (a coil driver refused to arm: "1 node name(s) twice").
+    """
+    return _SAFE_DOMAINS[next(_next_domain) % len(_SAFE_DOMAINS)]
 
 
 @pytest.fixture(scope="session")
@@ -117,17 +140,14 @@ def config_variant(tmp_path: Path) -> Callable[..., Path]:
 
 @pytest.fixture
 def ros_context() -> Iterator[Any]:
-    """An rclpy context of the test's own: localhost discovery, a random domain."""
-    import os
-    import random
-
+    """An rclpy context of the test's own: localhost discovery, a fresh domain."""
     import rclpy
     from rclpy.context import Context
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=random.randint(20, 200))
+    rclpy.init(context=ctx, domain_id=fresh_domain())
     yield ctx
     rclpy.try_shutdown(context=ctx)
 

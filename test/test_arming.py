@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import os
-import random
 import threading
 import time
 
 import pytest
 import rclpy
+from conftest import fresh_domain
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import Trigger
 
@@ -19,7 +19,7 @@ from microrobot_control.nodes import arming
 def context(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 200)))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     yield ctx

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -17,6 +16,7 @@ import pytest
 import rclpy
 import yaml
 from builtin_interfaces.msg import Time
+from conftest import fresh_domain
 from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
@@ -39,7 +39,7 @@ SPIN_TIMEOUT = 20.0  # [s] wall: only ever reached when something is broken
 def _domain_env() -> dict[str, str]:
     return {
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-        "ROS_DOMAIN_ID": str(random.randint(1, 200)),
+        "ROS_DOMAIN_ID": str(fresh_domain()),
     }
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import random
 import shutil
 import signal
 import subprocess
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+from conftest import fresh_domain
 from geometry_msgs.msg import PointStamped
 from rclpy.context import Context
 from rclpy.serialization import serialize_message
@@ -86,7 +86,7 @@ def test_repair_refuses_a_closed_bag_and_a_folder_without_mcap(tmp_path):
 def test_kill_9_of_the_recorder_loses_at_most_the_last_second(tmp_path):
     env = dict(os.environ)
     env.pop("ROS_LOCALHOST_ONLY", None)
-    domain = random.randint(20, 200)
+    domain = fresh_domain()
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
     os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
     out = tmp_path / "bag"

@@ -15,7 +15,6 @@ scheduling); the times measured are printed, for the closing note, not asserted 
 from __future__ import annotations
 
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -28,6 +27,7 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
+from conftest import fresh_domain
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.context import Context
@@ -266,7 +266,7 @@ class Chain:
 def env(monkeypatch) -> dict[str, str]:
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(20, 200)))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
     e = dict(os.environ)
     e["PYTHONPATH"] = str(REPO) + os.pathsep + e.get("PYTHONPATH", "")
     return e

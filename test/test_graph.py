@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import fresh_domain
 
 from microrobot_control.bags import (
     read_coil_currents,
@@ -33,13 +33,10 @@ U_MAX = load_robot(CONFIG_DIR / "robot.yaml").u_max
 
 pytestmark = pytest.mark.graph
 
-_used_domains: set[int] = set()
-
 
 def graph_env() -> dict[str, str]:
-    """The environment of one graph: localhost discovery, a domain no other graph here used."""
-    domain = random.choice([d for d in range(20, 200) if d not in _used_domains])
-    _used_domains.add(domain)
+    """The environment of one graph: localhost discovery, a fresh domain (conftest.fresh_domain)."""
+    domain = fresh_domain()
     env = dict(os.environ)
     env.pop("ROS_LOCALHOST_ONLY", None)
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))

@@ -12,7 +12,6 @@ import copy
 import json
 import math
 import os
-import random
 import subprocess
 import sys
 import time
@@ -24,6 +23,7 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
+from conftest import fresh_domain
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, Transform, Twist, Vector3Stamped
 from nav_msgs.msg import Odometry
@@ -202,7 +202,7 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     """Localhost discovery and a fresh domain of this test's own (set before any init)."""
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(101, 230)))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
     return dict(os.environ)
 
 
@@ -1256,3 +1256,11 @@ def test_every_parameter_of_nodes_yaml_is_declared_by_its_node(
         ),
     }
     assert_declares_nodes_yaml(graph.add(build[name]()), name)
+
+
+def test_fresh_domains_do_not_repeat_until_every_safe_domain_was_used() -> None:
+    """A graph never lands in the domain of one of the graphs just before it."""
+    drawn = [fresh_domain() for _ in range(119)]
+    assert len(set(drawn[:118])) == len(drawn[:118])
+    assert all(1 <= d <= 101 or 215 <= d <= 232 for d in drawn)
+    assert os.environ.get("ROS_DOMAIN_ID") not in {str(d) for d in drawn}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import random
 import re
 import subprocess
 import sys
@@ -11,6 +10,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from conftest import fresh_domain
 
 from microrobot_control import interface, ros
 from microrobot_control.nodes.bag_player import REPLAYED
@@ -94,7 +94,7 @@ def test_a_node_asked_to_enforce_security_here_exits_with_one_line():
     env.pop("ROS_LOCALHOST_ONLY", None)
     env.update(
         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-        ROS_DOMAIN_ID=str(random.randint(20, 200)),
+        ROS_DOMAIN_ID=str(fresh_domain()),
         ROS_SECURITY_ENABLE="true",
         ROS_SECURITY_STRATEGY="Enforce",
     )
