@@ -48,7 +48,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
-        (f"share/{package_name}/config", _files("config/*.yaml")),
+        (f"share/{package_name}/config", _files("config/*.yaml") + _files("config/*.xml")),
         (f"share/{package_name}/udev", _files("udev/*.rules")),
         *_tree("bags"),
     ],

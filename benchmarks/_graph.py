@@ -20,10 +20,15 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def run_session(
-    duration: float, *extra: str, rate_hz: float = 1000.0, falcon: bool = False
+    duration: float,
+    *extra: str,
+    rate_hz: float = 1000.0,
+    falcon: bool = False,
+    hosts: tuple[str, ...] | None = None,
 ) -> tuple[Path, dict]:
     """Run the graph on a fresh synthetic bag (or the emulated Falcon for ``duration`` whole
-    seconds); return the output folder and its metrics."""
+    seconds); return the output folder and its metrics. ``hosts``: through scripts/run_hosts
+    with these options (the graph on three network namespaces), not scripts/run_graph."""
     work = Path(tempfile.mkdtemp(prefix="microrobot-bench-"))
     if falcon:
         source = ["--falcon", "--duration", str(max(5, round(duration)))]
@@ -36,9 +41,10 @@ def run_session(
     # Always on this host and in a domain of its own: a graph the user has running in their
     # domain would otherwise cross-talk with the measured one.
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(random.randint(20, 200))
+    env["ROS_DOMAIN_ID"] = str(random.randint(1, 101))
     cmd = [
-        str(REPO / "scripts" / "run_graph"),
+        str(REPO / "scripts" / ("run_graph" if hosts is None else "run_hosts")),
+        *(hosts or ()),
         *source,
         "--out",
         str(work / "out"),
@@ -47,7 +53,7 @@ def run_session(
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
-        raise SystemExit(f"run_graph failed with status {proc.returncode}")
+        raise SystemExit(f"{Path(cmd[0]).name} failed with status {proc.returncode}")
     return work / "out", json.loads((work / "out" / "metrics.json").read_text())
 
 

@@ -5,6 +5,9 @@
                                                   [--falcon] [--rt-priority N]
                                                   [--executor lean|single|events]
                                                   [--floor-json F] [--json FILE]
+                                                  [--hosts [--discovery static|subnet]
+                                                   [--link-delay S] [--link-jitter S]
+                                                   [--link-loss F]]
 
 Runs scripts/run_graph --realtime (the plant on 1 kHz wall-clock deadlines, the camera at
 ``--rate`` frames per second; default: the rate config/gains_realtime.yaml is for) on a
@@ -18,11 +21,18 @@ recorder's own lag (apart); and the tracking: ``rms_error_m`` of the live run ag
 ``lockstep_rms_error_m``, the same reference through the in-process loop at the same camera
 rate with the timing model fitted to the latency just measured (latency = its p50, jitter =
 p99 - p50; coasting on the last command, as the nodes do), ``wall_contacts`` and ``runaway``.
+
+``--hosts`` runs the same session twice in this one invocation, on one host (scripts/run_graph)
+and across three network namespaces (scripts/run_hosts, with the ``--link-*`` and
+``--discovery`` options), and reports the second with ``same_host_*`` numbers of the first and
+what the link cost (``link_cost_latency_p50_s``, ``link_cost_rms_ratio``), and the link's own
+record (frames lost, its delay). Needs root.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 
 import numpy as np
 
@@ -145,19 +155,68 @@ def main() -> int:
         default=None,
         help="dds_floor.py --json output to compare with (default: measured now, 2000 pings)",
     )
+    parser.add_argument(
+        "--hosts", action="store_true", help="also across three network namespaces (root)"
+    )
+    parser.add_argument("--discovery", default="static", choices=("static", "subnet"))
+    parser.add_argument("--link-delay", type=float, default=0.0, help="one-way [s]")
+    parser.add_argument("--link-jitter", type=float, default=0.0, help="uniform +- [s]")
+    parser.add_argument("--link-loss", type=float, default=0.0, help="share of frames lost")
     args = parser.parse_args()
+    if args.hosts and args.compose:
+        parser.error("--hosts runs each part on its own host: no --compose")
     floor = _floor(args.floor_json, args.executor)
     extra = ["--realtime", "--executor", args.executor]
     extra += ["--compose"] if args.compose else []
     extra += ["--camera-rate", f"{args.rate:g}"] if args.rate else []
     extra += ["--phantom", str(PHANTOM)] if args.falcon else []
     extra += ["--rt-priority", str(args.rt_priority)] if args.rt_priority is not None else []
-    out, metrics = run_session(args.duration, *extra, falcon=args.falcon)
-    timing = plant_timing(out)
+    same_host: dict = {}
+    link: dict = {}
+    if args.hosts:
+        out, metrics = run_session(args.duration, *extra, falcon=args.falcon)
+        timing = plant_timing(out)
+        same_host = {
+            "same_host_on_time_fraction": timing["on_time_fraction"],
+            "same_host_latency_p50_s": timing["latency_p50_s"],
+            "same_host_latency_p99_s": timing["latency_p99_s"],
+            "same_host_rms_error_m": metrics["rms_error_m"],
+        }
+        hosts = (
+            "--discovery",
+            args.discovery,
+            "--link-delay",
+            f"{args.link_delay:g}",
+            "--link-jitter",
+            f"{args.link_jitter:g}",
+            "--link-loss",
+            f"{args.link_loss:g}",
+        )
+        out, metrics = run_session(args.duration, *extra, falcon=args.falcon, hosts=hosts)
+        timing = plant_timing(out)
+        link = {
+            "discovery": args.discovery,
+            "link_delay_s": args.link_delay,
+            "link_jitter_s": args.link_jitter,
+            "link_loss": args.link_loss,
+            **same_host,
+            "link_cost_latency_p50_s": timing["latency_p50_s"]
+            - same_host["same_host_latency_p50_s"],
+            "link_cost_rms_ratio": metrics["rms_error_m"] / same_host["same_host_rms_error_m"],
+        }
+        record = out / "link.json"
+        if record.exists():
+            ports = json.loads(record.read_text())["ports"]
+            link["link_frames"] = sum(p["frames"] for p in ports.values())
+            link["link_lost"] = sum(p["lost"] for p in ports.values())
+    else:
+        out, metrics = run_session(args.duration, *extra, falcon=args.falcon)
+        timing = plant_timing(out)
     lockstep = lockstep_rms(out, timing, phantom=args.falcon)
     hops = COMPOSED_HOPS if args.compose else CHAIN_HOPS
     emit(
         {
+            **link,
             "machine": machine(),
             "executor": args.executor,
             "composed": args.compose,
