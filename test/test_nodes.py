@@ -513,6 +513,35 @@ def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -
     assert np.all(np.array(currents[4].effort) == 0.0)
 
 
+def test_coil_driver_ramps_down_a_robot_that_left_the_field_model(graph: Graph) -> None:
+    """A fault with the robot outside the field cache: the currents still slew to zero, and
+    the driver says why it reports no gradient, instead of dying with the currents on."""
+    from sensor_msgs.msg import JointState
+
+    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
+    currents = graph.inbox(JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
+    t = 40 * MS
+    graph.matched(command, measured)
+    armed(graph, driver)
+    where = np.array([1e-3, 1e-3, 2.5e-3])
+    measured.publish(point_msg(t, where))
+    command.publish(vector_msg(t, [0.01, -0.02, 0.03]))
+    assert graph.spin_until(lambda: len(currents) == 1)
+    before = np.abs(currents[0].effort).max()
+    assert before > 0.0
+    # the robot is seen far outside the coils' field cache, with a bad command: the fault
+    # zeroes the gradient through the slew limit at a position the field model cannot evaluate
+    far = np.array([3.6e-3, 3.7e-3, 29.6e-3])
+    measured.publish(point_msg(t + MS, far))
+    command.publish(vector_msg(t + MS, [math.nan, 0.0, 0.0]))
+    assert graph.spin_until(lambda: len(currents) == 2)
+    assert driver.latched.cause == "non-finite gradient command"
+    assert np.abs(currents[1].effort).max() < before  # going down, not held
+    assert "outside the field cache" in driver.fault
+
+
 def test_coil_driver_shutdown_transition_zeroes_the_coils_for_good(graph: Graph) -> None:
     """The lifecycle's shutdown (an armed driver, coils on): zero at once, bias included, the
     process told to end, and no current after it; the process's exit does not zero again."""

@@ -618,16 +618,27 @@ class CoilDriver(ros.GraphNode, LifecycleNode):
             if held:
                 self.count["slew_limited"] += 1
                 currents = limited
-                gradient = (
-                    self.allocator.matrix(position)[3:] @ currents
-                    if position is not None and np.isfinite(position).all()
-                    else np.zeros(3)
-                )
+                gradient = self._gradient_of(currents, position)
         if self.thermal.status() == "error":
             self.latch("coil at its maximum temperature", self.thermal.message(), at)
         if level == 1.0 and self.latched is None and self.refusing_since is None:
             self.fault = ""
         self.publish(stamp, gradient, currents)
+
+    def _gradient_of(self, currents: np.ndarray, position: np.ndarray | None) -> np.ndarray:
+        """The gradient [T/m] ``currents`` make at ``position``; zero where the field model has
+        no value (no position, or one outside the field cache: a robot that ran off). Zeroing
+        must not fail there: across hosts a watchdog zero of a runaway robot raised here and
+        killed the driver with currents still on."""
+        if position is None or not np.isfinite(position).all():
+            return np.zeros(3)
+        assert self.allocator is not None
+        try:
+            return self.allocator.matrix(position)[3:] @ currents
+        except (ValueError, MicrorobotError) as exc:
+            self.count["refused"] += 1
+            self.fault = self.fault_log("allocation failed", str(exc))
+            return np.zeros(3)
 
     def watchdog(self) -> None:
         """Wall time: zero when commands stop (the bias held), a fault when they stay away;
