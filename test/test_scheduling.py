@@ -63,3 +63,19 @@ def test_fifo_and_affinity_applied_or_refused_and_said_so() -> None:
 def test_malformed_values_are_one_line_errors(env: dict[str, str], message: str) -> None:
     got = probe(**env)
     assert message in got["error"]
+
+
+def test_a_slow_stop_is_reported_with_its_phases(capsys) -> None:
+    from microrobot_control.ros.runtime import SLOW_STOP_S, _report_slow_stop
+
+    quick = [("loop and drain", 10.1), ("flush", 10.3), ("shutdown", 10.4)]
+    _report_slow_stop("observer", quick, asked=10.0)
+    assert capsys.readouterr().err == ""
+    slow = [("loop and drain", 10.5), ("flush", 12.5), ("destroy", 12.6), ("shutdown", 13.0)]
+    _report_slow_stop("observer", slow, asked=10.0)
+    line = capsys.readouterr().err.strip()
+    assert 13.0 - 10.0 > SLOW_STOP_S
+    assert line == (
+        "observer: slow stop, 3.00 s after the signal: loop and drain 0.50 s, flush 2.00 s, "
+        "destroy 0.10 s, shutdown 0.40 s"
+    )

@@ -162,8 +162,11 @@ def run(
     A node sets ``done = True`` to end by itself and ``exit_status`` to fail.
     """
     stop = threading.Event()
+    stop_asked: list[float | None] = [None]
 
     def request_stop(signum: int, frame: Any) -> None:
+        if stop_asked[0] is None:
+            stop_asked[0] = time.monotonic()
         stop.set()
 
     try:
@@ -221,16 +224,43 @@ def run(
     finally:
         # Every node's last words first (the coil driver's zero gradient reaches a composed
         # observer that still exists), then the nodes go.
+        phases = [("loop and drain", time.monotonic())]
         for node in nodes:
             if rclpy.ok():
                 node.before_exit()
+        phases.append(("last words", time.monotonic()))
         if rclpy.ok():
             flush_s = max((node.flush_s for node in nodes), default=2.0)
             flush_publishers(nodes, timeout_s=flush_s)
+        phases.append(("flush", time.monotonic()))
         for node in nodes:
             status = status or int(node.exit_status)
             node.destroy_node()
+        phases.append(("destroy", time.monotonic()))
         rclpy.try_shutdown()
+        phases.append(("shutdown", time.monotonic()))
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        _report_slow_stop(name, phases, asked=stop_asked[0])
     return status
+
+
+#: A stop longer than this [s] is reported with its phases: run_graph gives a node 10 s after
+#: SIGINT, and one observer under load once took longer, for a cause its log did not say.
+SLOW_STOP_S = 2.0
+
+
+def _report_slow_stop(name: str, phases: list[tuple[str, float]], *, asked: float | None) -> None:
+    """One line on stderr when stopping took longer than SLOW_STOP_S, with each phase's time."""
+    start = phases[0][1] if asked is None else asked
+    if phases[-1][1] - start <= SLOW_STOP_S:
+        return
+    steps = [(phases[0][0], phases[0][1] - start)] + [
+        (label, t - before) for (label, t), (_, before) in zip(phases[1:], phases, strict=False)
+    ]
+    print(
+        f"{name}: slow stop, {phases[-1][1] - start:.2f} s after the signal: "
+        + ", ".join(f"{label} {seconds:.2f} s" for label, seconds in steps),
+        file=sys.stderr,
+        flush=True,
+    )
