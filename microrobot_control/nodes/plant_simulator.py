@@ -117,6 +117,12 @@ class PlantSimulator(ros.GraphNode, Node):
             low=0.0,
             high=60.0,
         )
+        self.hold_until_answered = ros.declare_bool(
+            self,
+            "hold_until_answered",
+            True,
+            "real time: hold the robot where it starts until the first applied gradient arrives",
+        )
         self.retry_period = ros.declare_float(
             self,
             "retry_period",
@@ -599,7 +605,15 @@ class PlantSimulator(ros.GraphNode, Node):
                     applied_stamp, value = self.in_force
                     if stamp + self.dt_ns - applied_stamp <= self.gradient_timeout * 1e9:
                         u = value
-                self.advance(u)
+                if self.in_force is None and self.hold_until_answered:
+                    # Held, as a lab holds the robot until its loop runs: across hosts at
+                    # 1 % loss the observer once received no frame for the first 0.4 s, and
+                    # the free robot (90 mm/s under the scenario's disturbance) had left
+                    # the coils' workspace before the first command.
+                    self.k += 1
+                    self._after_step()
+                else:
+                    self.advance(u)
                 if self.k % fs == 0 and self.k < due:  # exposed now, delivered below if newest
                     caught = self._frame_now()
                 if self.duration > 0.0 and self.k * dt_s >= self.duration:
