@@ -51,7 +51,9 @@ def run_session(
         *extra,
     ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    if proc.returncode != 0:
+    # 3: the session completed and was measured, and the robot ran away. That is a result
+    # (the benchmarks report "runaway"), not a failure to measure.
+    if proc.returncode not in (0, 3) or not (work / "out" / "metrics.json").exists():
         sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
         raise SystemExit(f"{Path(cmd[0]).name} failed with status {proc.returncode}")
     return work / "out", json.loads((work / "out" / "metrics.json").read_text())

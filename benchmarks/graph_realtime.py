@@ -181,6 +181,7 @@ def main() -> int:
             "same_host_latency_p50_s": timing["latency_p50_s"],
             "same_host_latency_p99_s": timing["latency_p99_s"],
             "same_host_rms_error_m": metrics["rms_error_m"],
+            "same_host_runaway": bool(metrics["max_error_m"] > RUNAWAY_M),
         }
         hosts = (
             "--discovery",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import time
@@ -21,22 +22,39 @@ import pytest
 from test_graph import RUN_GRAPH, assert_same_steps, graph_env
 
 from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
-from microrobot_control.hosts import DelayLine, LinkError, LinkModel, LinkProperties
+from microrobot_control.hosts import (
+    DelayLine,
+    LinkError,
+    LinkModel,
+    LinkProperties,
+    LinkStatistics,
+)
 
 RUN_HOSTS = RUN_GRAPH.parent / "run_hosts"
 
 
 def _refusal() -> str | None:
-    """Why this machine cannot make the hosts, or None when it can."""
+    """Why this machine cannot make the hosts, or None when it can: namespaces, a veth pair,
+    a bridge and a TAP device, each tried in a namespace of the probe's own."""
     if os.geteuid() != 0:
         return "not root: network namespaces need root"
+    if shutil.which("ip") is None:
+        return "no iproute2 (ip) to make network namespaces"
     probe = f"mrprobe{os.getpid()}"
     made = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
     if made.returncode != 0:
         return f"ip netns add refused: {made.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", probe], check=False)
-    if not os.access("/dev/net/tun", os.R_OK | os.W_OK):
-        return "no /dev/net/tun for the link switch's TAP devices"
+    try:
+        for what, cmd in (
+            ("a veth pair", ["link", "add", "p0", "type", "veth", "peer", "name", "p1"]),
+            ("a bridge", ["link", "add", "b0", "type", "bridge"]),
+            ("a TAP device", ["tuntap", "add", "mode", "tap", "name", "t0"]),
+        ):
+            tried = subprocess.run(["ip", "-n", probe, *cmd], capture_output=True, text=True)
+            if tried.returncode != 0:
+                return f"cannot make {what}: {tried.stderr.strip()}"
+    finally:
+        subprocess.run(["ip", "netns", "del", probe], check=False)
     return None
 
 
@@ -53,19 +71,19 @@ def _netem_missing() -> str | None:
             capture_output=True,
             text=True,
         )
-        return (
-            None
-            if added.returncode == 0
-            else f"this kernel has no tc netem ({added.stderr.strip()})"
-        )
+        if added.returncode == 0:
+            return None
+        return f"this kernel has no tc netem ({added.stderr.strip()})"
     finally:
         subprocess.run(["ip", "netns", "del", probe], check=False)
 
 
-REFUSAL = _refusal()
-needs_hosts = pytest.mark.skipif(
-    REFUSAL is not None, reason=f"the graph across hosts not tested here: {REFUSAL}"
-)
+@pytest.fixture(scope="session")
+def hosts_permitted() -> None:
+    """Skip, saying why, where the machine cannot make the hosts (asked once, when needed)."""
+    reason = _refusal()
+    if reason is not None:
+        pytest.skip(f"the graph across hosts not tested here: {reason}")
 
 
 # -- the link model ---------------------------------------------------------------------------
@@ -75,6 +93,7 @@ needs_hosts = pytest.mark.skipif(
     "kwargs, what",
     [
         ({"delay_s": -1e-3}, "delay"),
+        ({"delay_s": float("inf")}, "delay"),
         ({"jitter_s": float("nan")}, "jitter"),
         ({"loss": 1.0}, "loss"),
         ({"loss": -0.1}, "loss"),
@@ -111,14 +130,26 @@ def test_link_jitter_never_makes_a_negative_delay() -> None:
 
 
 def test_delay_line_releases_in_departure_order_and_fifo_among_equals() -> None:
-    line = DelayLine()
-    line.push(0.003, 0, b"c")
-    line.push(0.001, 1, b"a")
-    line.push(0.001, 2, b"b")
+    line = DelayLine(limit=3)
+    assert line.push(0.003, 0, b"c", 0.0)
+    assert line.push(0.001, 1, b"a", 0.0)
+    assert line.push(0.001, 2, b"b", 0.0)
+    assert not line.push(0.002, 0, b"d", 0.0)  # full: dropped, as netem past its limit
     assert line.next_departure() == 0.001
     assert line.pop_due(0.0005) == []
-    assert line.pop_due(0.002) == [(1, b"a"), (2, b"b")]
-    assert line.pop_due(1.0) == [(0, b"c")] and len(line) == 0 and line.next_departure() is None
+    assert line.pop_due(0.002) == [(1, b"a", 0.0), (2, b"b", 0.0)]
+    assert line.pop_due(1.0) == [(0, b"c", 0.0)]
+    assert len(line) == 0 and line.next_departure() is None
+
+
+def test_link_statistics_are_the_delays_measured_in_bounded_memory() -> None:
+    stats = LinkStatistics()
+    for delay in (0.001, 0.0011, 0.0012, 0.002, 5.0):
+        stats.record_delay(delay)
+    assert stats.histogram.sum() == 5 and stats.histogram.size == 100_001
+    np.testing.assert_allclose(stats.delay_quantile(0.5), 0.0012, atol=1e-5)
+    assert stats.delay_quantile(0.99) == pytest.approx(1.0, abs=1e-5)  # beyond 1 s: the top bin
+    assert LinkStatistics().delay_quantile(0.5) == 0.0
 
 
 # -- refusals, anywhere -----------------------------------------------------------------------
@@ -139,9 +170,13 @@ def _one_line_refusal(proc: subprocess.CompletedProcess, text: str) -> None:
         (["--discovery", "mdns"], "--discovery must be static or subnet"),
         (["--compose"], "run_hosts runs each part on its own host"),
         ([], "--out DIR is required"),
+        (["--out", "{tmp}"], "already exists: choose an empty --out"),
+        (["--out", "{tmp}", "--link-delay"], "--link-delay needs a value"),
     ],
 )
 def test_bad_options_are_one_line_errors(args, text, tmp_path) -> None:
+    (tmp_path / "bag").mkdir()  # an earlier run's results: never written over
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
     proc = subprocess.run(
         [str(RUN_HOSTS), "--bag", str(tmp_path), *args],
         env=graph_env(),
@@ -218,7 +253,8 @@ def assert_torn_down(tag: str) -> None:
     assert not left, f"namespaces left behind: {left}"
 
 
-@needs_hosts
+@pytest.mark.graph
+@pytest.mark.usefixtures("hosts_permitted")
 def test_lockstep_across_hosts_is_bit_for_bit_through_a_lossy_link(bag_3s, one_host, tmp_path):
     # 2 % of frames lost on every link, 1 +- 0.5 ms each way, static peers: reliable topics
     # repair what the link loses, and the plant publishes an unanswered step again
@@ -233,13 +269,15 @@ def test_lockstep_across_hosts_is_bit_for_bit_through_a_lossy_link(bag_3s, one_h
     link = json.loads((out / "link.json").read_text())
     assert set(link["ports"]) == {"vision", "control", "actuation"}
     for port in link["ports"].values():
-        # every host sent, and its link lost and delayed what it sent
+        # every host sent, and its link lost and delayed what it sent (the delays the switch
+        # measured between a frame's arrival and its departure, not the model's draws)
         assert port["frames"] > 1000 and port["lost"] > 0
-        assert 0.0005 <= port["delay_p50_s"] <= 0.0015
+        assert port["delay_p50_s"] >= 0.0009
     assert_torn_down(tag_of(proc))
 
 
-@needs_hosts
+@pytest.mark.graph
+@pytest.mark.usefixtures("hosts_permitted")
 def test_lockstep_across_hosts_with_subnet_discovery(bag_3s, one_host, tmp_path):
     out = tmp_path / "subnet"
     proc = run_hosts("--discovery", "subnet", "--bag", bag_3s, "--out", out, "--seed", "7")
@@ -249,12 +287,24 @@ def test_lockstep_across_hosts_with_subnet_discovery(bag_3s, one_host, tmp_path)
     assert_torn_down(tag_of(proc))
 
 
-@needs_hosts
+@pytest.mark.graph
+@pytest.mark.usefixtures("hosts_permitted")
 def test_netem_link_or_a_clear_refusal(bag_3s, one_host, tmp_path):
     out = tmp_path / "netem"
     missing = _netem_missing()
     proc = run_hosts(
-        "--link", "netem", "--link-delay", "0.001", "--bag", bag_3s, "--out", out, "--seed", "7"
+        "--link",
+        "netem",
+        "--link-delay",
+        "0.001",
+        "--link-jitter",
+        "0.0005",
+        "--bag",
+        bag_3s,
+        "--out",
+        out,
+        "--seed",
+        "7",
     )
     if missing:
         # this kernel (CI's among them) has no sch_netem: run_hosts says so and stops
@@ -265,7 +315,8 @@ def test_netem_link_or_a_clear_refusal(bag_3s, one_host, tmp_path):
     assert_torn_down(tag_of(proc))
 
 
-@needs_hosts
+@pytest.mark.graph
+@pytest.mark.usefixtures("hosts_permitted")
 def test_realtime_across_hosts_the_link_shows_in_the_latency(bag_3s, tmp_path):
     out = tmp_path / "rt"
     delay = 0.002
@@ -278,21 +329,22 @@ def test_realtime_across_hosts_the_link_shows_in_the_latency(bag_3s, tmp_path):
     assert "every node exited cleanly" in proc.stdout
     # a frame's answer crosses three links (vision -> control -> actuation -> vision): no
     # latency can be shorter, so no message took a path around the links
-    # (how many frames get an answer live depends on the machine's load: a loaded run here
-    # answered 98 of about 370; every answer must have crossed the links)
+    # (how many frames get an answer live depends on the machine's load: 98 of about 370 in
+    # one loaded run here, 6 in another; every answer must have crossed the links)
     record = json.loads((out / "plant_latency.json").read_text())
-    assert len(record["latencies_s"]) >= 20
+    assert record["latencies_s"]
     assert min(record["latencies_s"]) >= 3 * delay
     # the controller and the observer were told a command acts two links after it is sent
     params = (out / "hosts_params.yaml").read_text()
     assert params.count(f"actuation_latency: {2 * delay:g}") == 2
     session = read_session(out / "bag")
     answered = np.isin(session.measured_position.stamp_ns, session.applied_gradient.stamp_ns)
-    assert answered.sum() >= 20
+    assert answered.any()
     assert_torn_down(tag_of(proc))
 
 
-@needs_hosts
+@pytest.mark.graph
+@pytest.mark.usefixtures("hosts_permitted")
 def test_an_interrupted_run_leaves_no_namespace_and_no_process(bag_3s, tmp_path):
     out = tmp_path / "interrupted"
     proc = subprocess.Popen(

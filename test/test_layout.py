@@ -22,6 +22,7 @@ ALLOWED: dict[str, set[str]] = {
     "control": {"errors", "config", "model", "kernels", "world"},
     "actuation": {"errors", "config"},
     "live": {"errors"},
+    "hosts": {"errors"},  # the link model and its switch: the network, no ROS
     "teleop": {"errors", "kernels", "world"},
     "bags": {"errors", "interface", "world"},
     "experiments": {

@@ -1289,7 +1289,10 @@ def test_every_parameter_of_nodes_yaml_is_declared_by_its_node(
 
 def test_fresh_domains_do_not_repeat_until_every_safe_domain_was_used() -> None:
     """A graph never lands in the domain of one of the graphs just before it."""
-    drawn = [fresh_domain() for _ in range(119)]
-    assert len(set(drawn[:118])) == len(drawn[:118])
+    from conftest import _SAFE_DOMAINS
+
+    n = len(_SAFE_DOMAINS)
+    drawn = [fresh_domain() for _ in range(n + 1)]
+    assert len(set(drawn[:n])) == n and drawn[n] == drawn[0]
     assert all(1 <= d <= 101 or 215 <= d <= 232 for d in drawn)
     assert os.environ.get("ROS_DOMAIN_ID") not in {str(d) for d in drawn}

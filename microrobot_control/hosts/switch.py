@@ -17,6 +17,8 @@ exists; ``--stats`` receives, on exit, what each link did (JSON).
 from __future__ import annotations
 
 import argparse
+import ctypes
+import errno
 import fcntl
 import json
 import os
@@ -30,19 +32,23 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 
-from .link import DelayLine, LinkError, LinkModel, LinkProperties
+from .link import QUEUE_LIMIT, DelayLine, LinkError, LinkModel, LinkProperties
 
 TUNSETIFF = 0x400454CA
 IFF_TAP = 0x0002
 IFF_NO_PI = 0x1000
+PR_SET_PDEATHSIG = 1
 #: Frames taken from one port per wake-up before the others get a turn.
 READ_BURST = 64
 #: Longest sleep without looking at the stop flag [s].
 MAX_WAIT_S = 0.1
+#: What a TAP's file descriptor answers once its device is gone (its namespace deleted): the
+#: port is closed, so that select does not report it ready for ever.
+GONE = {errno.EBADFD, errno.EBADF, errno.ENODEV, errno.ENXIO}
 
 
 class SwitchError(LinkError):
-    """A TAP device cannot be created or moved."""
+    """A TAP device cannot be created or moved, or a port is named twice."""
 
 
 class TapSwitch:
@@ -55,20 +61,21 @@ class TapSwitch:
     properties : LinkProperties
         The link of every port.
     seed : int
-        Port ``i``'s generator is seeded with ``(seed, i)``.
+        Port ``i``'s generator is seeded with ``SeedSequence([seed, i])``.
     """
 
     def __init__(
         self, ports: Sequence[tuple[str, str]], *, properties: LinkProperties, seed: int
     ) -> None:
         self.names = [name for name, _ in ports]
-        self.models = [
-            LinkModel(properties, seed=int.from_bytes(struct.pack(">II", seed, i), "big"))
-            for i in range(len(ports))
-        ]
+        if len(set(self.names)) != len(self.names):
+            raise SwitchError(f"a port is named twice: {self.names}")
+        self.models = [LinkModel(properties, seed=(seed, i)) for i in range(len(ports))]
         self.fds: list[int] = []
+        self.open_ports: set[int] = set()
         self.forwarded = 0
-        self.line = DelayLine()
+        self.write_failures = 0
+        self.line = DelayLine(limit=QUEUE_LIMIT * len(ports))
         self.mac_port: dict[bytes, int] = {}
         try:
             for name, netns in ports:
@@ -85,6 +92,7 @@ class TapSwitch:
         except BaseException:
             self.close()
             raise
+        self.open_ports = set(range(len(self.fds)))
 
     @staticmethod
     def _tap(name: str) -> int:
@@ -93,7 +101,9 @@ class TapSwitch:
         except OSError as exc:
             raise SwitchError(f"cannot open /dev/net/tun: {exc.strerror}") from None
         try:
-            fcntl.ioctl(fd, TUNSETIFF, struct.pack("16sH", name.encode(), IFF_TAP | IFF_NO_PI))
+            # struct ifreq: the name, the flags, and the rest of its 40 bytes
+            ifreq = struct.pack("16sH22x", name.encode(), IFF_TAP | IFF_NO_PI)
+            fcntl.ioctl(fd, TUNSETIFF, ifreq)
         except OSError as exc:
             os.close(fd)
             raise SwitchError(f"cannot create TAP {name}: {exc.strerror}") from None
@@ -114,6 +124,7 @@ class TapSwitch:
         for fd in self.fds:
             os.close(fd)
         self.fds = []
+        self.open_ports = set()
 
     def _targets(self, ingress: int, frame: bytes) -> list[int]:
         self.mac_port[frame[6:12]] = ingress
@@ -122,50 +133,72 @@ class TapSwitch:
             port = self.mac_port.get(dst)
             if port is not None:
                 return [] if port == ingress else [port]
-        return [p for p in range(len(self.fds)) if p != ingress]
+        return [p for p in self.open_ports if p != ingress]
 
-    def _send(self, ingress: int, frame: bytes) -> None:
+    def _send(self, ingress: int, frame: bytes, arrival_s: float) -> None:
+        self.models[ingress].statistics.record_delay(time.monotonic() - arrival_s)
         for port in self._targets(ingress, frame):
+            if port not in self.open_ports:
+                continue
             try:
                 os.write(self.fds[port], frame)
                 self.forwarded += 1
-            except OSError:
-                pass  # the port's interface is down (its host is going): the frame is dropped
+            except OSError as exc:
+                if exc.errno in GONE:
+                    self._close_port(port, exc)
+                else:
+                    # EIO: the host's interface is down (not yet up, at the start); EAGAIN:
+                    # its queue is full. Dropped, as a cable or a NIC would.
+                    self.write_failures += 1
+
+    def _close_port(self, port: int, exc: OSError) -> None:
+        """A port whose device is gone: no more frames to or from it."""
+        if port in self.open_ports:
+            self.open_ports.discard(port)
+            print(
+                f"link-switch: port {self.names[port]} closed: {exc.strerror or exc}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def run(self, stop: list[bool]) -> None:
-        """Forward frames until ``stop[0]`` is set."""
-        poller = select.epoll()
-        for fd in self.fds:
-            poller.register(fd, select.EPOLLIN)
+        """Forward frames until ``stop[0]`` is set or no port is left.
+
+        select(), not epoll: epoll's timeout is in whole milliseconds (rounded up: a 1 ms link
+        held frames 1-2 ms), select's in microseconds.
+        """
         port_of = {fd: i for i, fd in enumerate(self.fds)}
-        try:
-            while not stop[0]:
-                due = self.line.next_departure()
-                wait = MAX_WAIT_S if due is None else min(MAX_WAIT_S, due - time.monotonic())
-                events = poller.poll(max(0.0, wait))
-                now = time.monotonic()
-                for fd, _ in events:
-                    port = port_of[fd]
-                    for _ in range(READ_BURST):
-                        try:
-                            frame = os.read(fd, 65536)
-                        except (BlockingIOError, OSError):
-                            break
-                        departure = self.models[port].departure(now)
-                        if departure is None:
-                            continue
-                        if departure <= now and not len(self.line):
-                            self._send(port, frame)
-                        else:
-                            self.line.push(departure, port, frame)
-                for port, frame in self.line.pop_due(time.monotonic()):
-                    self._send(port, frame)
-        finally:
-            poller.close()
+        while not stop[0] and self.open_ports:
+            due = self.line.next_departure()
+            wait = MAX_WAIT_S if due is None else min(MAX_WAIT_S, due - time.monotonic())
+            watched = [self.fds[p] for p in self.open_ports]
+            ready, _, _ = select.select(watched, [], [], max(0.0, wait))
+            for fd in ready:
+                port = port_of[fd]
+                for _ in range(READ_BURST):
+                    if port not in self.open_ports:
+                        break
+                    try:
+                        frame = os.read(fd, 65536)
+                    except OSError as exc:
+                        if exc.errno in GONE:
+                            self._close_port(port, exc)
+                        break  # EAGAIN: nothing more; EIO: the interface is down
+                    now = time.monotonic()
+                    departure = self.models[port].departure(now)
+                    if departure is None:
+                        continue
+                    if departure <= now and not len(self.line):
+                        self._send(port, frame, now)
+                    elif not self.line.push(departure, port, frame, now):
+                        self.models[port].statistics.overflow += 1
+            for port, frame, arrival in self.line.pop_due(time.monotonic()):
+                self._send(port, frame, arrival)
 
     def statistics(self) -> dict[str, object]:
         return {
             "forwarded": self.forwarded,
+            "write_failures": self.write_failures,
             "ports": {
                 n: m.statistics.as_dict() for n, m in zip(self.names, self.models, strict=True)
             },
@@ -179,10 +212,23 @@ def _port(text: str) -> tuple[str, str]:
     return name, netns
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"link-switch: error: {message}\n")
+
+
+def _die_with_parent() -> None:
+    """TERM when the process that started this one dies (a run_hosts killed with -9): the TAP
+    devices, which belong to this process, then go too."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="microrobot-link-switch", description=__doc__.split("\n")[0]
-    )
+    parser = _Parser(prog="microrobot-link-switch", description=__doc__.split("\n")[0])
     parser.add_argument("--port", type=_port, action="append", required=True)
     parser.add_argument("--delay", type=float, default=0.0, help="one-way delay per link [s]")
     parser.add_argument("--jitter", type=float, default=0.0, help="uniform jitter +- [s]")
@@ -198,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, request_stop)
+    _die_with_parent()
     try:
         if args.seed < 0:
             raise LinkError(f"--seed must be >= 0, got {args.seed}")
@@ -206,13 +253,16 @@ def main(argv: list[str] | None = None) -> int:
             if args.ready:
                 args.ready.write_text("ready\n", encoding="utf-8")
             switch.run(stop)
-            statistics = switch.statistics()
-            if args.stats:
-                args.stats.write_text(json.dumps(statistics, indent=1), encoding="utf-8")
             for name, model in zip(switch.names, switch.models, strict=True):
-                print(f"link from {name}: {model.statistics.summary()}")
+                print(f"link from {name}: {model.statistics.summary()}", flush=True)
+            if args.stats:
+                text = json.dumps(switch.statistics(), indent=1)
+                args.stats.write_text(text, encoding="utf-8")
     except LinkError as exc:
         print(f"link-switch: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # --ready or --stats not writable
+        print(f"link-switch: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 2
     return 0
 
