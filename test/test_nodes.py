@@ -460,6 +460,34 @@ def test_coil_driver_wall_time_never_allocates_at_a_stale_position(graph: Graph)
     assert driver.position_stamp == seen
 
 
+def test_coil_driver_waits_for_its_first_position_without_latching(graph: Graph) -> None:
+    """Commands before the first frame reached the driver (its start, across hosts) are
+    refused with zero, for longer than refusals may last, and latch nothing; once a position
+    has come, refusing for the want of one counts again."""
+    driver = graph.add(
+        CoilDriver(
+            context=graph.ctx,
+            parameter_overrides=[NO_RAMP, Parameter("command_timeout", Parameter.Type.DOUBLE, 0.5)],
+        )
+    )
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
+    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
+    graph.matched(command, measured)
+    armed(graph, driver)
+    deadline = time.monotonic() + 2.0 * driver.refusal_fault_ns * 1e-9
+    while time.monotonic() < deadline:
+        command.publish(vector_msg(graph.now_ns(), [0.01, 0.0, 0.0]))
+        graph.spin_for(0.02)
+    assert applied and all(np.abs(vec3(m.vector)).max() == 0.0 for m in applied)
+    assert driver.latched is None and "no measured position" in driver.fault
+    measured.publish(point_msg(graph.now_ns(), [1e-3, 1e-3, 2.5e-3]))
+    assert graph.spin_until(lambda: driver.position is not None)
+    command.publish(vector_msg(graph.now_ns(), [0.01, 0.0, 0.0]))
+    assert graph.spin_until(lambda: np.abs(vec3(applied[-1].vector)).max() > 0.0)
+    assert driver.latched is None
+
+
 def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -> None:
     from sensor_msgs.msg import JointState
 

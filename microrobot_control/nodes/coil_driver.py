@@ -83,6 +83,10 @@ SLOWEST_FRAME_S = 0.1
 GRAPH_NODES = ("coil_driver", "controller", "observer", "plant_simulator")
 
 
+#: A command refused because no measured position has arrived to allocate currents at.
+NO_POSITION = "no measured position to allocate currents at"
+
+
 class CoilDriver(ros.GraphNode, LifecycleNode):
     def __init__(self, **kwargs) -> None:
         # kwargs go to rclpy.node.Node (context, parameter_overrides, namespace, ...).
@@ -506,7 +510,7 @@ class CoilDriver(ros.GraphNode, LifecycleNode):
             fault = "latency beyond the certified delay"
             detail = f"{(now - stamp) * 1e-6:.2f} ms > {self.max_latency * 1e3:g} ms"
         elif self.allocator is not None and self.position is None:
-            fault = "no measured position to allocate currents at"
+            fault = NO_POSITION
         elif self.allocator is not None and stamp - self.position_stamp > self.timeout * 1e9:
             # Currents are allocated where the robot is: a position older than its command by
             # more than the timeout is no longer that (vision lost, the command forged).
@@ -559,9 +563,14 @@ class CoilDriver(ros.GraphNode, LifecycleNode):
     # -- working out a command -------------------------------------------------------------------
     def refuse(self, stamp: int, at: int, kind: str, detail: str = "") -> None:
         """Zero gradient for this command, the bias held; refused in a row for too long is a
-        fault."""
+        fault. Before the first measured position ever arrived, refusing for the want of one
+        is the loop's start, not a fault: across hosts the coil driver's subscription matched
+        the camera 0.26 s after the controller's commands began, and latched on it."""
         self.count["refused"] += 1
         self.fault = self.fault_log(kind, detail) if self.latched is None else self.fault
+        if self.position is None and kind == NO_POSITION:
+            self.actuate(stamp, at, np.zeros(3), None)
+            return
         if self.refusing_since is None:
             self.refusing_since = at
         elif at - self.refusing_since >= self.refusal_fault_ns:
