@@ -14,7 +14,7 @@ plant_simulator:
     retry_period: 0.25      # [s] wall, lock-step: republish an unanswered step
     clock_period: 0.01      # [s] sim, lock-step: /clock every 10 steps (0: every step)
     gradient_timeout: 0.02  # [s] real time: an older applied gradient counts as zero
-    hold_until_answered: true  # real time: the robot held until the first applied gradient
+    hold_until_answered: true  # real time: the robot held until the coils first push
     # Timing model (run_graph --camera-rate, --latency, ... set these); all but the camera
     # rate are lock-step only (real time has the graph's own timing):
     camera_rate: 0.0        # [Hz] frames per second, dividing the sample rate (0: every step)

@@ -121,8 +121,9 @@ class PlantSimulator(ros.GraphNode, Node):
             self,
             "hold_until_answered",
             True,
-            "real time: hold the robot where it starts until the first applied gradient arrives",
+            "real time: hold the robot where it starts until the first non-zero applied gradient",
         )
+        self.released = False
         self.retry_period = ros.declare_float(
             self,
             "retry_period",
@@ -605,7 +606,10 @@ class PlantSimulator(ros.GraphNode, Node):
                     applied_stamp, value = self.in_force
                     if stamp + self.dt_ns - applied_stamp <= self.gradient_timeout * 1e9:
                         u = value
-                if self.in_force is None and self.hold_until_answered:
+                # released once the coils first push: a driver still waiting for its first
+                # position answers with zeros, and the robot is not in its hands yet
+                self.released = self.released or bool(np.any(u != 0.0))
+                if not self.released and self.hold_until_answered:
                     # Held, as a lab holds the robot until its loop runs: across hosts at
                     # 1 % loss the observer once received no frame for the first 0.4 s, and
                     # the free robot (90 mm/s under the scenario's disturbance) had left
