@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import os
 import signal
@@ -167,6 +168,9 @@ def run(
     def request_stop(signum: int, frame: Any) -> None:
         if stop_asked[0] is None:
             stop_asked[0] = time.monotonic()
+            # Where a stop hangs: every thread's stack into the log, before run_graph's 10 s
+            # KILL leaves nothing to read (a controller across hosts was killed so).
+            faulthandler.dump_traceback_later(STUCK_STOP_DUMP_S, exit=False)
         stop.set()
 
     try:
@@ -241,10 +245,13 @@ def run(
         phases.append(("shutdown", time.monotonic()))
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        faulthandler.cancel_dump_traceback_later()
         _report_slow_stop(name, phases, asked=stop_asked[0])
     return status
 
 
+#: After this long [s] still stopping, every thread's stack is written to stderr.
+STUCK_STOP_DUMP_S = 6.0
 #: A stop longer than this [s] is reported with its phases: run_graph gives a node 10 s after
 #: SIGINT, and one observer under load once took longer, for a cause its log did not say.
 SLOW_STOP_S = 2.0
