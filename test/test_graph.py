@@ -43,9 +43,12 @@ def graph_env() -> dict[str, str]:
     return env
 
 
-def run_graph(*args: str | Path, timeout: float = 600) -> subprocess.CompletedProcess:
+def run_graph(
+    *args: str | Path, timeout: float = 600, script: Path = RUN_GRAPH
+) -> subprocess.CompletedProcess:
+    """``script`` (run_graph, or run_hosts) with ``args``, in a graph environment of its own."""
     return subprocess.run(
-        [str(RUN_GRAPH), *map(str, args)],
+        [str(script), *map(str, args)],
         env=graph_env(),
         capture_output=True,
         text=True,

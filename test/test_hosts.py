@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_graph import RUN_GRAPH, assert_same_steps, graph_env
+from test_graph import RUN_GRAPH, assert_same_steps, graph_env, run_graph
 
 from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
 from microrobot_control.hosts import (
@@ -219,25 +219,13 @@ def bag_3s(tmp_path_factory) -> Path:
 def one_host(bag_3s, tmp_path_factory) -> Path:
     """The lock-step reference: the same session and seed on one host."""
     out = tmp_path_factory.mktemp("hosts") / "one_host"
-    proc = subprocess.run(
-        [str(RUN_GRAPH), "--bag", str(bag_3s), "--out", str(out), "--seed", "7"],
-        env=graph_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    proc = run_graph("--bag", bag_3s, "--out", out, "--seed", "7")
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     return out
 
 
-def run_hosts(*args: str | Path, timeout: float = 900) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [str(RUN_HOSTS), *map(str, args)],
-        env=graph_env(),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+def run_hosts(*args: str | Path) -> subprocess.CompletedProcess:
+    return run_graph(*args, timeout=900, script=RUN_HOSTS)
 
 
 def tag_of(proc: subprocess.CompletedProcess) -> str:

@@ -433,7 +433,9 @@ def test_coil_driver_wall_time_refuses_the_future_and_stamps_its_last_zero_now(
     np.testing.assert_allclose(vec3(applied[1].vector), np.zeros(3), atol=0.0)
 
 
-def test_coil_driver_wall_time_never_allocates_at_a_stale_position(graph: Graph) -> None:
+def wall_time_driver(graph: Graph) -> tuple[CoilDriver, list, Any, Any]:
+    """An armed wall-time coil driver (no ramp, 0.5 s command timeout), its applied_gradient
+    inbox and publishers of gradient_command and measured_position."""
     driver = graph.add(
         CoilDriver(
             context=graph.ctx,
@@ -445,6 +447,11 @@ def test_coil_driver_wall_time_never_allocates_at_a_stale_position(graph: Graph)
     measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
     graph.matched(command, measured)
     armed(graph, driver)
+    return driver, applied, command, measured
+
+
+def test_coil_driver_wall_time_never_allocates_at_a_stale_position(graph: Graph) -> None:
+    driver, applied, command, measured = wall_time_driver(graph)
     where = [1e-3, 1e-3, 2.5e-3]
     seen = graph.now_ns() - 800 * MS  # the last frame before vision was lost
     measured.publish(point_msg(seen, where))
@@ -464,17 +471,7 @@ def test_coil_driver_waits_for_its_first_position_without_latching(graph: Graph)
     """Commands before the first frame reached the driver (its start, across hosts) are
     refused with zero, for longer than refusals may last, and latch nothing; once a position
     has come, refusing for the want of one counts again."""
-    driver = graph.add(
-        CoilDriver(
-            context=graph.ctx,
-            parameter_overrides=[NO_RAMP, Parameter("command_timeout", Parameter.Type.DOUBLE, 0.5)],
-        )
-    )
-    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
-    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
-    graph.matched(command, measured)
-    armed(graph, driver)
+    driver, applied, command, measured = wall_time_driver(graph)
     deadline = time.monotonic() + 2.0 * driver.refusal_fault_ns * 1e-9
     while time.monotonic() < deadline:
         command.publish(vector_msg(graph.now_ns(), [0.01, 0.0, 0.0]))
