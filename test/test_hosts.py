@@ -14,6 +14,7 @@ import re
 import shutil
 import signal
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -189,18 +190,27 @@ def test_bad_options_are_one_line_errors(args, text, tmp_path) -> None:
 
 def test_without_root_it_says_so_in_one_line(tmp_path) -> None:
     if os.geteuid() != 0:
-        cmd = [str(RUN_HOSTS)]
+        script, where = RUN_HOSTS, tmp_path
     else:
-        # as root, the same script as the nobody user (it cannot make namespaces either)
-        cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", str(RUN_HOSTS)]
-    out = tmp_path / "out"
-    proc = subprocess.run(
-        [*cmd, "--bag", str(tmp_path), "--out", str(out)],
-        env=graph_env(),
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+        # As root, the same script as the nobody user (it cannot make namespaces either). The
+        # checkout may sit where nobody cannot enter (a clone in a mktemp directory, 0700), so
+        # the script runs from a copy of what it reads before its root check, in a directory
+        # everyone may enter.
+        where = Path(tempfile.mkdtemp(prefix="run_hosts_nobody_"))
+        where.chmod(0o755)
+        for part in ("scripts/run_hosts", "scripts/common.sh", "config/fastdds_link.xml"):
+            (where / part).parent.mkdir(exist_ok=True, mode=0o755)
+            shutil.copyfile(RUN_HOSTS.parents[1] / part, where / part)
+            (where / part).chmod(0o755 if part == "scripts/run_hosts" else 0o644)
+        script = where / "scripts" / "run_hosts"
+    cmd = [str(script), "--bag", str(where), "--out", str(where / "out")]
+    if os.geteuid() == 0:
+        cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *cmd]
+    try:
+        proc = subprocess.run(cmd, env=graph_env(), capture_output=True, text=True, timeout=60)
+    finally:
+        if where != tmp_path:
+            shutil.rmtree(where)
     _one_line_refusal(proc, "needs root")
 
 
