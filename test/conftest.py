@@ -23,12 +23,11 @@ from microrobot_control.control.gains import Gains, read_gains
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 
+# The domain the suite was started in (scripts/test's own): the suite's environment keeps it.
+SUITE_DOMAIN = os.environ.get("ROS_DOMAIN_ID")
 # Domains whose DDS ports stay below Linux's ephemeral range (ROS 2's "choosing a domain ID"):
-# 1-101 and 215-232. 0 is left to whatever else runs on the machine, and so is the domain the
-# suite itself was started in.
-_SAFE_DOMAINS = [
-    d for d in (*range(1, 102), *range(215, 233)) if str(d) != os.environ.get("ROS_DOMAIN_ID")
-]
+# 1-101 and 215-232. 0 is left to whatever else runs on the machine, and so is the suite's.
+_SAFE_DOMAINS = [d for d in (*range(1, 102), *range(215, 233)) if str(d) != SUITE_DOMAIN]
 # Where this run starts in the cycle: by PID, so two suites started side by side do not walk
 # the same domains in step.
 _next_domain = itertools.count(os.getpid() % len(_SAFE_DOMAINS))
@@ -43,6 +42,18 @@ def fresh_domain() -> int:
     forgot them (a coil driver refused to arm: "1 node name(s) twice").
     """
     return _SAFE_DOMAINS[next(_next_domain) % len(_SAFE_DOMAINS)]
+
+
+@pytest.fixture(autouse=True)
+def _suite_domain_kept() -> Iterator[None]:
+    """A test that moves the process into a graph's domain must give it back (monkeypatch):
+    a domain left behind (once, os.environ.update in a test) is where every later context of
+    the run, and every graph run_graph starts without a domain of its own, would land."""
+    yield
+    assert os.environ.get("ROS_DOMAIN_ID") == SUITE_DOMAIN, (
+        f"this test left ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} in the suite's "
+        f"environment (the suite's is {SUITE_DOMAIN}): set it with monkeypatch"
+    )
 
 
 @pytest.fixture(scope="session")

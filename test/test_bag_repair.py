@@ -83,12 +83,13 @@ def test_repair_refuses_a_closed_bag_and_a_folder_without_mcap(tmp_path):
 
 
 @pytest.mark.graph
-def test_kill_9_of_the_recorder_loses_at_most_the_last_second(tmp_path):
+def test_kill_9_of_the_recorder_loses_at_most_the_last_second(tmp_path, monkeypatch):
+    # the recorder and this test's own context (which reads the environment at init) in one
+    # fresh domain; monkeypatch gives the suite its own environment back afterwards
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
     env = dict(os.environ)
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    domain = fresh_domain()
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
-    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
     out = tmp_path / "bag"
     recorder = subprocess.Popen(
         [sys.executable, "-m", "microrobot_control.nodes.bag_recorder", "--ros-args"]

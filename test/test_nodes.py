@@ -1314,10 +1314,10 @@ def test_every_parameter_of_nodes_yaml_is_declared_by_its_node(
 
 def test_fresh_domains_do_not_repeat_until_every_safe_domain_was_used() -> None:
     """A graph never lands in the domain of one of the graphs just before it."""
-    from conftest import _SAFE_DOMAINS
+    from conftest import _SAFE_DOMAINS, SUITE_DOMAIN
 
     n = len(_SAFE_DOMAINS)
     drawn = [fresh_domain() for _ in range(n + 1)]
     assert len(set(drawn[:n])) == n and drawn[n] == drawn[0]
     assert all(1 <= d <= 101 or 215 <= d <= 232 for d in drawn)
-    assert os.environ.get("ROS_DOMAIN_ID") not in {str(d) for d in drawn}
+    assert SUITE_DOMAIN not in {str(d) for d in drawn}
