@@ -45,6 +45,7 @@ from microrobot_control.nodes.controller import ControllerNode
 from microrobot_control.nodes.falcon_joystick import FalconJoystick
 from microrobot_control.nodes.observer import ObserverNode
 from microrobot_control.nodes.plant_simulator import PlantSimulator
+from microrobot_control.teleop.reference_filter import discretize
 from microrobot_control.world.plant import MicrorobotPlant, ScenarioSignals
 from microrobot_control.world.reference import derivative_consistency
 from microrobot_control.world.vessel import load_phantom
@@ -1254,11 +1255,24 @@ def test_falcon_joystick_streams_a_bounded_reference_and_survives_an_unplug(grap
     # excursion inside a step: the filter enforces its limits at the step's ends.
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
     assert np.all(step <= node.filter.v_max * np.diff(t_ns) * 1e-9 * 1.01 + 1e-12)
-    # Unplugged from 1.5 to about 2.1 s: the reference kept coming, held, and slowed to rest.
-    gap = (t > t[0] + 1.55) & (t < t[0] + 2.05)
-    assert gap.sum() > 50
-    speed = np.linalg.norm(v[gap], axis=1)
-    assert speed[-1] <= speed[0] + 1e-12
+    # Unplugged from 1.5 to about 2.1 s: the reference kept coming, on the filter's hold. Every
+    # step of the gap is the filter's exact linear step, over its own interval, toward one
+    # target held throughout, so it comes to rest there (the filter is stable). The target is
+    # solved from each pair of samples (s' = Phi(dt) s + Gamma(dt) x, least squares per axis).
+    # 1 nm: float rounding is some 1e-18 m here, and a reference that kept following the
+    # operator moves its target with the operator (0.5 mm for a 1 mm, 0.3 Hz sway). (Comparing
+    # the speed at the gap's ends assumed a cruising operator; one turning at the unplug sped
+    # up again toward the target, 22 -> 26 um/s, and failed.)
+    gap = np.flatnonzero((t > t[0] + 1.55) & (t < t[0] + 2.05))
+    assert gap.size > 50
+    targets = []
+    for k in gap[:-1]:
+        phi, gamma = discretize(node.filter.bandwidth, (t_ns[k + 1] - t_ns[k]) * 1e-9)
+        before = np.stack([p[k], v[k], a[k]])  # rows p, v, a; one column per axis
+        after = np.stack([p[k + 1], v[k + 1], a[k + 1]])
+        targets.append(gamma @ (after - phi @ before) / (gamma @ gamma))
+    targets = np.array(targets)
+    assert np.abs(targets - targets[0]).max() < 1e-9, np.abs(targets - targets[0]).max()
     assert node.session.count["lost"] == 1 and node.session.count["reconnects"] == 1
     # Back, the device was paused: the reference held until the (emulated) operator pressed
     # the engage button 0.5 s later, and it went on from where it was, without a jump.
