@@ -56,14 +56,20 @@ def run_graph(
     )
 
 
-@pytest.fixture(scope="module")
-def foreign_bag(tmp_path_factory) -> Path:
-    # 3.005 s: the last sample (3.004 s) is not on a /clock tick (every 10 ms of sim time),
-    # so the session only ends if the waiting plant gets the clock past it
-    path = tmp_path_factory.mktemp("bags") / "foreign_3s"
+def write_session_3s(path: Path) -> Path:
+    """A 3 s synthetic reference session (seed 11) as a bag at ``path``.
+
+    3.005 s: the last sample (3.004 s) is not on a /clock tick (every 10 ms of sim time), so
+    the session only ends if the waiting plant gets the clock past it.
+    """
     t_ns, p, v, a = synthetic_reference(duration_s=3.005, rate_hz=1000.0, seed=11)
     write_reference_bag(path, t_ns, p, v, a)
     return path
+
+
+@pytest.fixture(scope="module")
+def foreign_bag(tmp_path_factory) -> Path:
+    return write_session_3s(tmp_path_factory.mktemp("bags") / "foreign_3s")
 
 
 @pytest.fixture(scope="module")

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_graph import RUN_GRAPH, assert_same_steps, graph_env, run_graph
+from test_graph import RUN_GRAPH, assert_same_steps, graph_env, run_graph, write_session_3s
 
-from microrobot_control.bags import read_session, synthetic_reference, write_reference_bag
+from microrobot_control.bags import read_session
 from microrobot_control.hosts import (
     DelayLine,
     LinkError,
@@ -219,10 +219,7 @@ def test_without_root_it_says_so_in_one_line(tmp_path) -> None:
 
 @pytest.fixture(scope="module")
 def bag_3s(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("bags") / "hosts_3s"
-    t_ns, p, v, a = synthetic_reference(duration_s=3.005, rate_hz=1000.0, seed=11)
-    write_reference_bag(path, t_ns, p, v, a)
-    return path
+    return write_session_3s(tmp_path_factory.mktemp("bags") / "hosts_3s")
 
 
 @pytest.fixture(scope="module")

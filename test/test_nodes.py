@@ -486,20 +486,27 @@ def test_coil_driver_waits_for_its_first_position_without_latching(graph: Graph)
     assert driver.latched is None
 
 
-def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -> None:
+def sim_time_driver(graph: Graph) -> tuple[CoilDriver, list, Any, Any]:
+    """An armed lock-step coil driver, its coil_currents inbox and publishers of
+    gradient_command and measured_position."""
     from sensor_msgs.msg import JointState
 
-    from microrobot_control.actuation.coils import load_coils
-
-    coils = load_coils(CONFIG / "ema_coils.yaml")
     driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
-    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
     currents = graph.inbox(JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS)
     command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
     measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
-    t = 40 * MS
     graph.matched(command, measured)
     armed(graph, driver)
+    return driver, currents, command, measured
+
+
+def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -> None:
+    from microrobot_control.actuation.coils import load_coils
+
+    coils = load_coils(CONFIG / "ema_coils.yaml")
+    applied = graph.inbox(Vector3Stamped, interface.APPLIED_GRADIENT)
+    driver, currents, command, measured = sim_time_driver(graph)
+    t = 40 * MS
     where = np.array([1e-3, 1e-3, 2.5e-3])
     u = np.array([0.01, -0.02, 0.03])
     # Lock-step: the command of step k waits for the measurement stamped k.
@@ -542,15 +549,8 @@ def test_coil_driver_allocates_currents_at_the_measured_position(graph: Graph) -
 def test_coil_driver_ramps_down_a_robot_that_left_the_field_model(graph: Graph) -> None:
     """A fault with the robot outside the field cache: the currents still slew to zero, and
     the driver says why it reports no gradient, instead of dying with the currents on."""
-    from sensor_msgs.msg import JointState
-
-    driver = graph.add(CoilDriver(context=graph.ctx, parameter_overrides=[SIM_TIME]))
-    currents = graph.inbox(JointState, interface.COIL_CURRENTS, ros.ACTUATION_QOS)
-    command = graph.publisher(Vector3Stamped, interface.GRADIENT_COMMAND)
-    measured = graph.publisher(PointStamped, interface.MEASURED_POSITION)
+    driver, currents, command, measured = sim_time_driver(graph)
     t = 40 * MS
-    graph.matched(command, measured)
-    armed(graph, driver)
     where = np.array([1e-3, 1e-3, 2.5e-3])
     measured.publish(point_msg(t, where))
     command.publish(vector_msg(t, [0.01, -0.02, 0.03]))
